@@ -1,0 +1,68 @@
+"""The planner's output: an ordered tool path of gun poses, in the world frame (mm).
+
+A gun pose is the nozzle position (the spray cone's apex, the robot's `tcp`) and an orientation matrix
+whose columns are the footprint's long axis (x, across the stroke), its short axis (y, along the motion)
+and the spray direction (z). Strokes move the gun along its y axis.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+SEGMENT_KINDS = ("stroke", "turn", "transition", "approach", "retreat")
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One piece of the tool path.
+
+    kind: one of SEGMENT_KINDS. positions_mm: (n, 3) nozzle positions. rotations: (n, 3, 3) gun
+    orientations (columns x, y, z as in the module docstring). speed_mm_s: the commanded tool speed for a
+    spray stroke (nan where the robot picks the speed). gun_on: paint flows along this segment.
+    patch: patch id (-1 for moves between patches). stroke: stroke index within its patch (-1 if not a stroke).
+    """
+
+    kind: str
+    positions_mm: np.ndarray
+    rotations: np.ndarray
+    speed_mm_s: float
+    gun_on: bool
+    patch: int = -1
+    stroke: int = -1
+
+    def __post_init__(self) -> None:
+        p = np.asarray(self.positions_mm, dtype=float)
+        r = np.asarray(self.rotations, dtype=float)
+        if self.kind not in SEGMENT_KINDS:
+            raise ValueError(f"segment kind {self.kind!r} not in {SEGMENT_KINDS}")
+        if p.ndim != 2 or p.shape[1] != 3 or r.shape != (len(p), 3, 3):
+            raise ValueError(f"segment shapes {p.shape}, {r.shape}: want (n, 3) and (n, 3, 3)")
+        object.__setattr__(self, "positions_mm", p)
+        object.__setattr__(self, "rotations", r)
+
+    @property
+    def length_mm(self) -> float:
+        return float(np.linalg.norm(np.diff(self.positions_mm, axis=0), axis=1).sum())
+
+    @property
+    def spray_axes(self) -> np.ndarray:
+        """(n, 3) unit spray directions."""
+        return self.rotations[:, :, 2]
+
+
+@dataclass(frozen=True)
+class ToolPath:
+    """Ordered segments; `meta` carries planner figures (scores, spacing) for the report."""
+
+    segments: tuple[Segment, ...]
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def strokes(self) -> tuple[Segment, ...]:
+        return tuple(s for s in self.segments if s.kind == "stroke")
+
+    @property
+    def length_mm(self) -> float:
+        return sum(s.length_mm for s in self.segments)
