@@ -1,0 +1,248 @@
+"""Review pictures of a predicted paint film, written as PNG files (atomically).
+
+matplotlib is imported inside the functions (Agg canvas, no pyplot state), so importing this module costs
+nothing. `film_rgba` is the one film colour map, shared with the rerun recording: blue where the film is
+thin, green within tolerance, red where thick. Tolerances are relative: a film t is within tolerance when
+|t / target - 1| <= tolerance.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import atomic_path
+from .errors import ConfigError, GeometryError
+
+# Colour stops (RGB 0..255) of the film map, by film / target.
+_THIN_0 = np.array([25.0, 45.0, 150.0])  # bare
+_THIN_1 = np.array([125.0, 185.0, 245.0])  # just under the band
+_OK_0 = np.array([30.0, 140.0, 60.0])  # lower edge of the band
+_OK_1 = np.array([150.0, 210.0, 60.0])  # upper edge of the band
+_THICK_0 = np.array([250.0, 160.0, 50.0])  # just over the band
+_THICK_1 = np.array([165.0, 0.0, 0.0])  # twice the target and above
+
+VIEWS = {
+    "iso": (30.0, -60.0),
+    "iso_back": (30.0, 120.0),
+    "front": (0.0, -90.0),
+    "back": (0.0, 90.0),
+    "left": (0.0, 180.0),
+    "right": (0.0, 0.0),
+    "top": (90.0, -90.0),
+    "bottom": (-90.0, -90.0),
+}
+"""Named viewpoints, (elevation, azimuth) in degrees as matplotlib's 3D axes use them (z up)."""
+
+
+def _check_target(target_mm: float, tolerance: float) -> None:
+    if not (np.isfinite(target_mm) and target_mm > 0):
+        raise ConfigError(f"target_mm = {target_mm!r} must be > 0")
+    if not (np.isfinite(tolerance) and 0 < tolerance < 1):
+        raise ConfigError(f"tolerance = {tolerance!r} must be in (0, 1)")
+
+
+def film_rgba(thickness_mm, target_mm: float, tolerance: float) -> np.ndarray:
+    """(...,) film thickness mm -> (..., 4) uint8 RGBA: blue thin, green within tolerance, red thick."""
+    _check_target(target_mm, tolerance)
+    r = np.asarray(thickness_mm, dtype=float) / target_mm
+    lo, hi = 1.0 - tolerance, 1.0 + tolerance
+    out = np.empty(r.shape + (3,))
+
+    def ramp(mask, a, b, c0, c1):
+        u = np.clip((r[mask] - a) / (b - a), 0.0, 1.0)[:, None]
+        out[mask] = c0 + u * (c1 - c0)
+
+    thin, thick = r < lo, r > hi
+    ok = ~(thin | thick)
+    ramp(thin, 0.0, lo, _THIN_0, _THIN_1)
+    ramp(ok, lo, hi, _OK_0, _OK_1)
+    ramp(thick, hi, 2.0, _THICK_0, _THICK_1)
+    rgba = np.empty(r.shape + (4,), dtype=np.uint8)
+    rgba[..., :3] = np.round(out)
+    rgba[..., 3] = 255
+    return rgba
+
+
+def _film_colormap(target_mm: float, tolerance: float, vmax: float):
+    from matplotlib.colors import ListedColormap
+
+    samples = np.linspace(0.0, vmax, 1024)
+    return ListedColormap(film_rgba(samples, target_mm, tolerance) / 255.0, name="opl_film")
+
+
+def _save(fig, path: str | os.PathLike, dpi: int) -> Path:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    path = Path(path)
+    FigureCanvasAgg(fig)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=dpi)
+    return path
+
+
+def within_fraction(thickness_mm, area_mm2, target_mm: float, tolerance: float) -> float:
+    """Area fraction with |t / target - 1| <= tolerance."""
+    t = np.asarray(thickness_mm, dtype=float).reshape(-1)
+    a = np.asarray(area_mm2, dtype=float).reshape(-1)
+    total = a.sum()
+    if total <= 0:
+        raise GeometryError("within_fraction: total area is zero")
+    return float(a[np.abs(t / target_mm - 1.0) <= tolerance].sum() / total)
+
+
+def plot_thickness_histogram(
+    thickness_mm, area_mm2, target_mm: float, tolerance: float, path: str | os.PathLike, *, bins: int = 60
+) -> Path:
+    """Area-weighted histogram of film thickness, the tolerance band shaded; PNG at `path`.
+
+    thickness_mm (m,) and area_mm2 (m,): one value and its area per face (or per vertex). The y axis is the
+    share of the area in each bin (%); the title gives the area fraction within +-tolerance.
+    """
+    from matplotlib.figure import Figure
+
+    _check_target(target_mm, tolerance)
+    t = np.asarray(thickness_mm, dtype=float).reshape(-1)
+    a = np.asarray(area_mm2, dtype=float).reshape(-1)
+    if t.shape != a.shape or len(t) == 0:
+        raise ConfigError(f"thickness_mm {t.shape} and area_mm2 {a.shape}: want the same non-empty shape")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(a)) and np.all(a >= 0)):
+        raise ConfigError("thickness_mm and area_mm2 must be finite, areas >= 0")
+    frac = within_fraction(t, a, target_mm, tolerance)
+    lo, hi = target_mm * (1 - tolerance), target_mm * (1 + tolerance)
+    top = max(2.0 * target_mm, float(np.quantile(t, 0.995)) * 1.05)
+    edges = np.linspace(0.0, top, bins + 1)
+    share, _ = np.histogram(np.clip(t, 0.0, top), bins=edges, weights=a)
+    share = 100.0 * share / a.sum()
+    centres = 0.5 * (edges[1:] + edges[:-1])
+
+    fig = Figure(figsize=(7, 4.2))
+    ax = fig.add_subplot()
+    ax.axvspan(lo, hi, color="#2e8b3c", alpha=0.18, lw=0, label=f"target ±{tolerance:.0%}")
+    colours = film_rgba(centres, target_mm, tolerance) / 255.0
+    ax.bar(centres, share, width=np.diff(edges), color=colours, edgecolor="#333333", linewidth=0.3)
+    ax.axvline(target_mm, color="#1b5e20", lw=1.5, ls="--", label=f"target {target_mm:g} mm")
+    mean = float(np.average(t, weights=a)) if a.sum() > 0 else float("nan")
+    ax.axvline(mean, color="#333333", lw=1.0, ls=":", label=f"mean {mean:.4g} mm")
+    ax.set_xlim(0.0, top)
+    ax.set_xlabel("film thickness (mm)")
+    ax.set_ylabel("share of area (%)")
+    ax.set_title(f"Film thickness: {frac:.1%} of the area within ±{tolerance:.0%} of {target_mm:g} mm")
+    ax.legend(loc="upper right", fontsize=8, frameon=False)
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    return _save(fig, path, dpi=120)
+
+
+def _view_matrix(elev_deg: float, azim_deg: float) -> np.ndarray:
+    """Rows: screen right, screen up, towards the viewer (orthographic, z up like matplotlib)."""
+    e, a = np.radians(elev_deg), np.radians(azim_deg)
+    towards = np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
+    up_hint = np.array([0.0, 0.0, 1.0]) if abs(np.sin(e)) < 0.999 else np.array([-np.sin(a), np.cos(a), 0.0])
+    right = np.cross(up_hint, towards)
+    right /= np.linalg.norm(right)
+    up = np.cross(towards, right)
+    return np.stack([right, up, towards])
+
+
+def _views(view) -> list[tuple[str, float, float]]:
+    single = isinstance(view, str) or (len(view) == 2 and all(isinstance(x, (int, float, np.number)) for x in view))
+    items = [view] if single else list(view)
+    out = []
+    for item in items:
+        if isinstance(item, str):
+            if item not in VIEWS:
+                raise ConfigError(f"view {item!r}: want one of {', '.join(VIEWS)} or (elev_deg, azim_deg)")
+            out.append((item, *VIEWS[item]))
+        else:
+            elev, azim = (float(x) for x in item)
+            out.append((f"elev {elev:g}°, azim {azim:g}°", elev, azim))
+    if not 1 <= len(out) <= 4:
+        raise ConfigError(f"view: want 1 to 4 viewpoints, got {len(out)}")
+    return out
+
+
+def plot_part_film(
+    vertices,
+    faces,
+    face_thickness_mm,
+    target_mm: float,
+    tolerance: float,
+    path: str | os.PathLike,
+    view=("iso", "iso_back"),
+    *,
+    max_faces: int = 120_000,
+    title: str | None = None,
+) -> Path:
+    """A picture of the part coloured by film thickness, with a colour bar; PNG at `path`.
+
+    vertices (n, 3) mm, faces (f, 3) int, face_thickness_mm (f,). view: a name from VIEWS, an
+    (elev_deg, azim_deg) pair, or a list of up to 4 of them (one panel each). Orthographic projection,
+    faces drawn back to front and shaded by their angle to the viewer; meshes above `max_faces` faces
+    are drawn from an even subsample of faces (the colours stay exact, small gaps may show).
+    """
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.collections import PolyCollection
+    from matplotlib.colors import Normalize
+    from matplotlib.figure import Figure
+
+    _check_target(target_mm, tolerance)
+    v = np.asarray(vertices, dtype=float)
+    f = np.asarray(faces, dtype=np.int64)
+    th = np.asarray(face_thickness_mm, dtype=float).reshape(-1)
+    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
+        raise GeometryError(f"vertices {v.shape}, faces {f.shape}: want (n, 3) and (f, 3), f > 0")
+    if th.shape != (len(f),):
+        raise ConfigError(f"face_thickness_mm shape {th.shape}: want ({len(f)},), one per face")
+    if f.min() < 0 or f.max() >= len(v):
+        raise GeometryError(f"faces index vertices {f.min()}..{f.max()}: want 0..{len(v) - 1}")
+    panels = _views(view)
+
+    tri_all = v[f]
+    area = 0.5 * np.linalg.norm(np.cross(tri_all[:, 1] - tri_all[:, 0], tri_all[:, 2] - tri_all[:, 0]), axis=1)
+    frac = within_fraction(th, area, target_mm, tolerance) if area.sum() > 0 else float("nan")
+    if len(f) > max_faces:
+        keep = np.linspace(0, len(f) - 1, max_faces).astype(np.int64)
+        f, th = f[keep], th[keep]
+    tri = v[f]  # (f, 3, 3)
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    nn = np.linalg.norm(normals, axis=1, keepdims=True)
+    normals = np.divide(normals, nn, out=np.zeros_like(normals), where=nn > 0)
+    base = film_rgba(th, target_mm, tolerance)[:, :3] / 255.0
+    vmax = 2.0 * target_mm
+
+    width = 5.2 * len(panels) + 1.0
+    fig = Figure(figsize=(width, 5.0))
+    gs = fig.add_gridspec(1, len(panels) + 1, width_ratios=[1.0] * len(panels) + [0.05])
+    for i, (label, elev, azim) in enumerate(panels):
+        ax = fig.add_subplot(gs[0, i])
+        m = _view_matrix(elev, azim)
+        p = tri @ m.T  # (f, 3, 3): screen x, y, depth
+        order = np.argsort(p[:, :, 2].mean(axis=1))  # far to near
+        shade = 0.45 + 0.55 * np.abs(normals @ m[2])  # two-sided Lambert, light from the viewer
+        colours = np.clip(base * shade[:, None], 0.0, 1.0)
+        ax.add_collection(
+            PolyCollection(
+                p[order, :, :2], facecolors=colours[order], edgecolors=colours[order], linewidths=0.15,
+                antialiased=False,
+            )
+        )
+        lo, hi = p[:, :, :2].reshape(-1, 2).min(axis=0), p[:, :, :2].reshape(-1, 2).max(axis=0)
+        pad = 0.03 * float(max(hi - lo))
+        ax.set_xlim(lo[0] - pad, hi[0] + pad)
+        ax.set_ylim(lo[1] - pad, hi[1] + pad)
+        ax.set_aspect("equal")
+        ax.set_axis_off()
+        ax.set_title(label, fontsize=10)
+    cax = fig.add_subplot(gs[0, -1])
+    mappable = ScalarMappable(norm=Normalize(0.0, vmax), cmap=_film_colormap(target_mm, tolerance, vmax))
+    bar = fig.colorbar(mappable, cax=cax, extend="max")
+    ticks = [0.0, target_mm * (1 - tolerance), target_mm, target_mm * (1 + tolerance), vmax]
+    bar.set_ticks(ticks)
+    bar.set_ticklabels([f"{x:.3g}" for x in ticks])
+    bar.set_label("film thickness (mm)")
+    fig.suptitle(title or f"Predicted film: target {target_mm:g} mm ±{tolerance:.0%} ({frac:.1%} of the area within)")
+    fig.subplots_adjust(left=0.02, right=0.93, bottom=0.04, top=0.88, wspace=0.05)
+    return _save(fig, path, dpi=110)

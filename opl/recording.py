@@ -1,0 +1,613 @@
+"""Write a simulated painting run as a rerun recording (`.rrd`) to review in the rerun viewer.
+
+Everything is logged in the package units (mm, s, rad) with `world` declared right-handed, z up; the 3D
+view shows millimetres. Entity tree (static unless marked timed):
+
+    world                          ViewCoordinates RIGHT_HAND_Z_UP
+    world/part                     Mesh3D positions, triangles, normals; vertex colours timed (film)
+    world/patches/<id>             Mesh3D of each patch's faces, one colour per patch id
+    world/path/planned             LineStrips3D, one strip per planned polyline, coloured by patch
+    world/path/executed            LineStrips3D, gun-on pieces bright, gun-off pieces thin grey
+    world/unreachable              LineStrips3D in red
+    world/robot/gun                Transform3D, timed (nozzle position, orientation)
+    world/robot/gun/cone           Mesh3D spray cone along the gun's +z; colour timed (gun on/off)
+    world/robot/gun/axis           Arrows3D along +z, length = standoff
+    world/robot/links/<name>       Transform3D timed; Boxes3D or Cylinders3D static in the link frame
+    plots/gun/on                   Scalars 0/1, timed
+    plots/gun/speed_mm_s           Scalars, timed
+    plots/joints/<joint>           Scalars, timed, one entity per joint
+    plots/film/mean_thickness_mm   Scalars at the film frame times (area-weighted over the part)
+    plots/film/within_tolerance    Scalars, area fraction with |t/target - 1| <= tolerance
+    plots/film/target_mm           Scalars, the target as a reference line
+
+One timeline, `sim_time` (a duration in seconds from the start of the run). The film colours are logged
+at no more than `max_film_frames` times (evenly chosen among the given frames, the last one always kept);
+the film statistics use every given frame.
+
+The file is written atomically: to a temporary file in the target's folder, closed, then renamed over the
+target, so a failed or interrupted write never leaves a partial `recording.rrd`.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from .atomic import atomic_path
+from .errors import ConfigError, GeometryError
+from .plots import film_rgba
+
+TIMELINE = "sim_time"
+DEFAULT_MAX_FILM_FRAMES = 200
+
+_GREY = (150, 150, 150, 255)
+_RED = (230, 30, 30, 255)
+_ON = (255, 140, 0, 255)
+_OFF_CONE = (120, 120, 120, 90)
+_ON_CONE = (255, 140, 0, 110)
+
+
+# ----------------------------------------------------------------------------------------------- inputs
+
+
+def _vec(value, n: int, name: str) -> np.ndarray:
+    a = np.asarray(value, dtype=float).reshape(-1)
+    if a.shape != (n,) or not np.all(np.isfinite(a)):
+        raise ConfigError(f"{name} = {value!r}: want {n} finite numbers")
+    return a
+
+
+@dataclass(frozen=True)
+class BoxShape:
+    """A box link visual: half sizes (3,) mm along its visual frame's axes.
+
+    origin_mm (3,) and origin_quat_xyzw (4,) place the visual frame in the link frame (URDF `<origin>`).
+    color: RGBA uint8.
+    """
+
+    half_sizes_mm: np.ndarray
+    origin_mm: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    origin_quat_xyzw: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.0, 1.0]))
+    color: tuple[int, int, int, int] = (200, 200, 210, 255)
+
+    def __post_init__(self) -> None:
+        h = _vec(self.half_sizes_mm, 3, "box half_sizes_mm")
+        if np.any(h <= 0):
+            raise ConfigError(f"box half_sizes_mm = {h.tolist()} must be > 0")
+        object.__setattr__(self, "half_sizes_mm", h)
+        object.__setattr__(self, "origin_mm", _vec(self.origin_mm, 3, "box origin_mm"))
+        object.__setattr__(self, "origin_quat_xyzw", _unit_quat(self.origin_quat_xyzw, "box origin_quat_xyzw"))
+
+
+@dataclass(frozen=True)
+class CylinderShape:
+    """A cylinder link visual: radius and length in mm, its axis along its visual frame's z (URDF).
+
+    origin_mm (3,) and origin_quat_xyzw (4,) place the visual frame (the cylinder's centre) in the link
+    frame. color: RGBA uint8.
+    """
+
+    radius_mm: float
+    length_mm: float
+    origin_mm: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    origin_quat_xyzw: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.0, 1.0]))
+    color: tuple[int, int, int, int] = (200, 200, 210, 255)
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.radius_mm) and self.radius_mm > 0):
+            raise ConfigError(f"cylinder radius_mm = {self.radius_mm!r} must be > 0")
+        if not (np.isfinite(self.length_mm) and self.length_mm > 0):
+            raise ConfigError(f"cylinder length_mm = {self.length_mm!r} must be > 0")
+        object.__setattr__(self, "origin_mm", _vec(self.origin_mm, 3, "cylinder origin_mm"))
+        object.__setattr__(
+            self, "origin_quat_xyzw", _unit_quat(self.origin_quat_xyzw, "cylinder origin_quat_xyzw")
+        )
+
+
+@dataclass(frozen=True)
+class LinkTrack:
+    """One robot link over the run.
+
+    name: a path-safe name (letters, digits, `_`, `-`). shape: its visual. positions_mm (k, 3) and
+    quaternions_xyzw (k, 4): the link frame in the world at `RecordingData.times_s`.
+    """
+
+    name: str
+    shape: BoxShape | CylinderShape
+    positions_mm: np.ndarray
+    quaternions_xyzw: np.ndarray
+
+    def __post_init__(self) -> None:
+        if not self.name or not all(c.isalnum() or c in "_-" for c in self.name):
+            raise ConfigError(f"link name {self.name!r}: use letters, digits, '_' or '-'")
+        object.__setattr__(self, "positions_mm", np.asarray(self.positions_mm, dtype=float))
+        object.__setattr__(self, "quaternions_xyzw", np.asarray(self.quaternions_xyzw, dtype=float))
+
+
+@dataclass(frozen=True)
+class RecordingData:
+    """Everything a recording shows. n vertices, f faces, F film frames, k motion samples.
+
+    Part:
+      vertices_mm (n, 3) float; faces (f, 3) int vertex indices; face_patch (f,) int patch id per face
+      (-1: no patch).
+    Film:
+      film_times_s (F,) increasing; film_thickness_mm (F, n) per-vertex thickness at those times;
+      target_mm > 0 and tolerance in (0, 1), relative: a vertex is within tolerance when
+      |t / target - 1| <= tolerance. Colours: blue thin, green within tolerance, red thick.
+    Motion (all at times_s (k,), increasing):
+      gun_positions_mm (k, 3) nozzle positions; gun_quaternions_xyzw (k, 4) gun orientations (spray along
+      the gun's +z); gun_on (k,) bool; tool_speed_mm_s (k,); joint_positions_rad (k, J), J joints
+      (usually 6) named by joint_names (default q1..qJ, logged as `<name>_rad`).
+    Robot:
+      links: one LinkTrack per link, sampled at times_s.
+    Paths:
+      planned_paths: polylines, each (m, 3) mm; planned_path_patch: their patch ids (same length).
+      executed_path_mm: (k, 3) the tool path as executed, at times_s (None: the gun positions).
+      unreachable_paths: polylines (m, 3) mm of strokes the robot could not reach.
+    Looks:
+      gun_standoff_mm: length of the drawn spray cone; gun_half_angle_rad: its half angle.
+      name: the recording's name in the viewer.
+    """
+
+    vertices_mm: np.ndarray
+    faces: np.ndarray
+    face_patch: np.ndarray
+    film_times_s: np.ndarray
+    film_thickness_mm: np.ndarray
+    target_mm: float
+    tolerance: float
+    times_s: np.ndarray
+    gun_positions_mm: np.ndarray
+    gun_quaternions_xyzw: np.ndarray
+    gun_on: np.ndarray
+    tool_speed_mm_s: np.ndarray
+    joint_positions_rad: np.ndarray
+    links: tuple[LinkTrack, ...] = ()
+    planned_paths: tuple[np.ndarray, ...] = ()
+    planned_path_patch: tuple[int, ...] = ()
+    executed_path_mm: np.ndarray | None = None
+    unreachable_paths: tuple[np.ndarray, ...] = ()
+    joint_names: tuple[str, ...] | None = None
+    gun_standoff_mm: float = 200.0
+    gun_half_angle_rad: float = 0.35
+    name: str = "opl"
+
+    def __post_init__(self) -> None:
+        s = object.__setattr__
+        v = np.asarray(self.vertices_mm, dtype=float)
+        f = np.asarray(self.faces)
+        if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0 or not np.all(np.isfinite(v)):
+            raise GeometryError(f"vertices_mm shape {v.shape}: want (n, 3) finite, n > 0")
+        if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0 or not np.issubdtype(f.dtype, np.integer):
+            raise GeometryError(f"faces shape {f.shape} dtype {f.dtype}: want (f, 3) int, f > 0")
+        if f.min() < 0 or f.max() >= len(v):
+            raise GeometryError(f"faces index vertices {f.min()}..{f.max()}: want 0..{len(v) - 1}")
+        fp = np.asarray(self.face_patch)
+        if fp.shape != (len(f),) or not np.issubdtype(fp.dtype, np.integer):
+            raise GeometryError(f"face_patch shape {fp.shape} dtype {fp.dtype}: want ({len(f)},) int")
+        s(self, "vertices_mm", v)
+        s(self, "faces", f.astype(np.uint32, copy=False))
+        s(self, "face_patch", fp.astype(np.int64, copy=False))
+
+        ft = np.asarray(self.film_times_s, dtype=float).reshape(-1)
+        th = np.asarray(self.film_thickness_mm, dtype=float)
+        if th.shape != (len(ft), len(v)):
+            raise ConfigError(f"film_thickness_mm shape {th.shape}: want (F, n) = ({len(ft)}, {len(v)})")
+        _check_times(ft, "film_times_s")
+        if not np.all(np.isfinite(th)):
+            raise ConfigError("film_thickness_mm has non-finite values")
+        if not (np.isfinite(self.target_mm) and self.target_mm > 0):
+            raise ConfigError(f"target_mm = {self.target_mm!r} must be > 0")
+        if not (np.isfinite(self.tolerance) and 0 < self.tolerance < 1):
+            raise ConfigError(f"tolerance = {self.tolerance!r} must be in (0, 1)")
+        s(self, "film_times_s", ft)
+        s(self, "film_thickness_mm", th)
+
+        t = np.asarray(self.times_s, dtype=float).reshape(-1)
+        k = len(t)
+        _check_times(t, "times_s")
+        s(self, "times_s", t)
+        for name, shape in (
+            ("gun_positions_mm", (k, 3)),
+            ("gun_quaternions_xyzw", (k, 4)),
+            ("tool_speed_mm_s", (k,)),
+        ):
+            a = np.asarray(getattr(self, name), dtype=float)
+            if a.shape != shape:
+                raise ConfigError(f"{name} shape {a.shape}: want {shape} (k = len(times_s))")
+            s(self, name, a)
+        s(self, "gun_quaternions_xyzw", _unit_quats(self.gun_quaternions_xyzw, "gun_quaternions_xyzw"))
+        on = np.asarray(self.gun_on)
+        if on.shape != (k,):
+            raise ConfigError(f"gun_on shape {on.shape}: want ({k},)")
+        s(self, "gun_on", on.astype(bool))
+        q = np.asarray(self.joint_positions_rad, dtype=float)
+        if q.ndim != 2 or len(q) != k:
+            raise ConfigError(f"joint_positions_rad shape {q.shape}: want (k, J) with k = {k}")
+        s(self, "joint_positions_rad", q)
+        names = self.joint_names or tuple(f"q{i + 1}" for i in range(q.shape[1]))
+        if len(names) != q.shape[1]:
+            raise ConfigError(f"joint_names {names}: want {q.shape[1]} names")
+        s(self, "joint_names", tuple(names))
+
+        links = tuple(self.links)
+        seen = set()
+        for link in links:
+            if link.name in seen:
+                raise ConfigError(f"link name {link.name!r} appears twice")
+            seen.add(link.name)
+            if link.positions_mm.shape != (k, 3) or link.quaternions_xyzw.shape != (k, 4):
+                raise ConfigError(
+                    f"link {link.name!r}: positions {link.positions_mm.shape}, quaternions "
+                    f"{link.quaternions_xyzw.shape}: want ({k}, 3) and ({k}, 4)"
+                )
+        s(self, "links", links)
+
+        planned = tuple(_polyline(p, f"planned_paths[{i}]") for i, p in enumerate(self.planned_paths))
+        patch_ids = tuple(int(i) for i in self.planned_path_patch)
+        if len(patch_ids) != len(planned):
+            raise ConfigError(f"planned_path_patch has {len(patch_ids)} ids for {len(planned)} planned paths")
+        s(self, "planned_paths", planned)
+        s(self, "planned_path_patch", patch_ids)
+        if self.executed_path_mm is not None:
+            s(self, "executed_path_mm", _polyline(self.executed_path_mm, "executed_path_mm"))
+        s(
+            self,
+            "unreachable_paths",
+            tuple(_polyline(p, f"unreachable_paths[{i}]") for i, p in enumerate(self.unreachable_paths)),
+        )
+
+
+def _check_times(t: np.ndarray, name: str) -> None:
+    if len(t) == 0 or not np.all(np.isfinite(t)) or np.any(np.diff(t) < 0):
+        raise ConfigError(f"{name}: want a non-empty, finite, non-decreasing array of seconds")
+
+
+def _polyline(p, name: str) -> np.ndarray:
+    a = np.asarray(p, dtype=float)
+    if a.ndim != 2 or a.shape[1] != 3 or not np.all(np.isfinite(a)):
+        raise ConfigError(f"{name} shape {a.shape}: want (m, 3) finite mm")
+    return a
+
+
+def _unit_quat(q, name: str) -> np.ndarray:
+    return _unit_quats(np.asarray(q, dtype=float).reshape(1, 4), name)[0]
+
+
+def _unit_quats(q: np.ndarray, name: str) -> np.ndarray:
+    q = np.asarray(q, dtype=float)
+    norm = np.linalg.norm(q, axis=-1, keepdims=True)
+    if not np.all(np.isfinite(q)) or np.any(norm < 1e-9):
+        raise ConfigError(f"{name}: quaternions must be finite and non-zero")
+    return q / norm
+
+
+# ------------------------------------------------------------------------------------------ helpers
+
+
+def pack_rgba(rgba: np.ndarray) -> np.ndarray:
+    """(..., 4) uint8 RGBA -> (...,) uint32 0xRRGGBBAA, rerun's packed colour."""
+    c = np.asarray(rgba, dtype=np.uint32)
+    return (c[..., 0] << 24) | (c[..., 1] << 16) | (c[..., 2] << 8) | c[..., 3]
+
+
+def patch_colors(ids) -> np.ndarray:
+    """(m,) patch ids -> (m, 4) uint8 distinct colours (golden-ratio hues); id -1 is grey."""
+    ids = np.asarray(ids, dtype=np.int64).reshape(-1)
+    h = (ids * 0.618033988749895 + 0.11) % 1.0
+    s, v = 0.65, 0.95
+    i = np.floor(h * 6).astype(int) % 6
+    fr = h * 6 - np.floor(h * 6)
+    p, q, t = v * (1 - s), v * (1 - s * fr), v * (1 - s * (1 - fr))
+    table = np.stack(
+        [
+            np.stack([np.full_like(h, v), t, np.full_like(h, p)], -1),
+            np.stack([q, np.full_like(h, v), np.full_like(h, p)], -1),
+            np.stack([np.full_like(h, p), np.full_like(h, v), t], -1),
+            np.stack([np.full_like(h, p), q, np.full_like(h, v)], -1),
+            np.stack([t, np.full_like(h, p), np.full_like(h, v)], -1),
+            np.stack([np.full_like(h, v), np.full_like(h, p), q], -1),
+        ]
+    )
+    rgb = table[i, np.arange(len(ids))]
+    out = np.empty((len(ids), 4), dtype=np.uint8)
+    out[:, :3] = np.round(rgb * 255)
+    out[:, 3] = 255
+    out[ids < 0] = _GREY
+    return out
+
+
+def vertex_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(n,) mm^2: a third of the area of every face around each vertex (sums to the mesh area)."""
+    v = np.asarray(vertices, dtype=float)
+    f = np.asarray(faces, dtype=np.int64)
+    a = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    return np.bincount(f.ravel(), weights=np.repeat(a / 3.0, 3), minlength=len(v))
+
+
+def _vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    fi = f.astype(np.int64)
+    fn = np.cross(v[fi[:, 1]] - v[fi[:, 0]], v[fi[:, 2]] - v[fi[:, 0]])  # area-weighted
+    n = np.zeros_like(v)
+    for c in range(3):
+        np.add.at(n, fi[:, c], fn)
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, norm, out=np.tile([0.0, 0.0, 1.0], (len(v), 1)), where=norm > 0)
+
+
+def film_statistics(thickness_mm: np.ndarray, weights: np.ndarray, target_mm: float, tolerance: float):
+    """Per frame of (F, n) thickness: (mean (F,) mm, within-tolerance fraction (F,)), weighted by (n,)."""
+    th = np.atleast_2d(np.asarray(thickness_mm, dtype=float))
+    w = np.asarray(weights, dtype=float)
+    total = w.sum()
+    if total <= 0:
+        raise GeometryError("film statistics: the part has zero area")
+    mean = th @ w / total
+    within = (np.abs(th / target_mm - 1.0) <= tolerance) @ w / total
+    return mean, within
+
+
+def frame_indices(count: int, max_frames: int) -> np.ndarray:
+    """Indices of at most `max_frames` of `count` frames, evenly spread, first and last kept."""
+    if max_frames < 1:
+        raise ConfigError(f"max_film_frames = {max_frames} must be >= 1")
+    if count <= max_frames:
+        return np.arange(count)
+    if max_frames == 1:
+        return np.array([count - 1])
+    return np.unique(np.round(np.linspace(0, count - 1, max_frames)).astype(int))
+
+
+def _cone_mesh(length: float, half_angle: float, segments: int = 32):
+    r = length * np.tan(half_angle)
+    a = np.linspace(0, 2 * np.pi, segments, endpoint=False)
+    rim = np.stack([r * np.cos(a), r * np.sin(a), np.full_like(a, length)], 1)
+    verts = np.vstack([[0.0, 0.0, 0.0], rim])
+    i = np.arange(segments)
+    tris = np.stack([np.zeros(segments, int), 1 + i, 1 + (i + 1) % segments], 1)
+    return verts, tris.astype(np.uint32)
+
+
+def _split_runs(mask: np.ndarray) -> list[tuple[int, int, bool]]:
+    """[(start, stop, value)] of the runs of equal values in a bool array; stop exclusive."""
+    if len(mask) == 0:
+        return []
+    edges = np.flatnonzero(mask[1:] != mask[:-1]) + 1
+    starts = np.concatenate([[0], edges])
+    stops = np.concatenate([edges, [len(mask)]])
+    return [(int(a), int(b), bool(mask[a])) for a, b in zip(starts, stops)]
+
+
+# ------------------------------------------------------------------------------------------ logging
+
+
+def _time(t: np.ndarray) -> rr.TimeColumn:
+    return rr.TimeColumn(TIMELINE, duration=np.asarray(t, dtype=float))
+
+
+def log_part(rec: rr.RecordingStream, data: RecordingData, max_film_frames: int = DEFAULT_MAX_FILM_FRAMES):
+    """The part mesh (static geometry) and the film as timed vertex colours; returns the frame count."""
+    v, f = data.vertices_mm, data.faces
+    rec.log(
+        "world/part",
+        rr.Mesh3D(vertex_positions=v, triangle_indices=f, vertex_normals=_vertex_normals(v, f)),
+        static=True,
+    )
+    idx = frame_indices(len(data.film_times_s), max_film_frames)
+    n = len(v)
+    colors = np.empty((len(idx), n), dtype=np.uint32)
+    for row, i in enumerate(idx):
+        colors[row] = pack_rgba(film_rgba(data.film_thickness_mm[i], data.target_mm, data.tolerance))
+    rec.send_columns(
+        "world/part",
+        indexes=[_time(data.film_times_s[idx])],
+        columns=rr.Mesh3D.columns(vertex_colors=colors.reshape(-1)).partition(np.full(len(idx), n)),
+    )
+    return len(idx)
+
+
+def log_patches(rec: rr.RecordingStream, data: RecordingData) -> None:
+    """One static mesh per patch id under world/patches/<id> (faces with id -1 under .../unassigned)."""
+    v, f, fp = data.vertices_mm, data.faces, data.face_patch
+    ids = np.unique(fp)
+    colors = patch_colors(ids)
+    for pid, color in zip(ids, colors):
+        faces = f[fp == pid]
+        used, inverse = np.unique(faces.ravel(), return_inverse=True)
+        name = "unassigned" if pid < 0 else str(int(pid))
+        rec.log(
+            f"world/patches/{name}",
+            rr.Mesh3D(
+                vertex_positions=v[used],
+                triangle_indices=inverse.reshape(-1, 3).astype(np.uint32),
+                vertex_normals=_vertex_normals(v[used], inverse.reshape(-1, 3)),
+                albedo_factor=pack_rgba(color),
+            ),
+            static=True,
+        )
+
+
+def log_paths(rec: rr.RecordingStream, data: RecordingData) -> None:
+    """Planned (by patch colour), executed (gun on bright, off grey) and unreachable (red) polylines."""
+    if data.planned_paths:
+        rec.log(
+            "world/path/planned",
+            rr.LineStrips3D(
+                list(data.planned_paths),
+                colors=pack_rgba(patch_colors(data.planned_path_patch)),
+                radii=1.0,
+            ),
+            static=True,
+        )
+    executed = data.gun_positions_mm if data.executed_path_mm is None else data.executed_path_mm
+    strips, colors, radii = [], [], []
+    if len(executed) == len(data.times_s):
+        for a, b, on in _split_runs(data.gun_on):
+            piece = executed[max(a - 1, 0) : b]  # overlap one point so the pieces join up
+            if len(piece) >= 2:
+                strips.append(piece)
+                colors.append(_ON if on else _GREY)
+                radii.append(1.5 if on else 0.6)
+    elif len(executed) >= 2:
+        strips, colors, radii = [executed], [_ON], [1.5]
+    if strips:
+        rec.log(
+            "world/path/executed",
+            rr.LineStrips3D(strips, colors=pack_rgba(np.array(colors)), radii=radii),
+            static=True,
+        )
+    if data.unreachable_paths:
+        rec.log(
+            "world/unreachable",
+            rr.LineStrips3D(list(data.unreachable_paths), colors=pack_rgba(np.array(_RED)), radii=3.0),
+            static=True,
+        )
+
+
+def log_gun(rec: rr.RecordingStream, data: RecordingData) -> None:
+    """The gun pose over time, a static spray cone and axis, the cone's colour switching with gun_on."""
+    rec.send_columns(
+        "world/robot/gun",
+        indexes=[_time(data.times_s)],
+        columns=rr.Transform3D.columns(translation=data.gun_positions_mm, quaternion=data.gun_quaternions_xyzw),
+    )
+    verts, tris = _cone_mesh(data.gun_standoff_mm, data.gun_half_angle_rad)
+    rec.log(
+        "world/robot/gun/cone",
+        rr.Mesh3D(vertex_positions=verts, triangle_indices=tris, face_rendering="DoubleSided"),
+        static=True,
+    )
+    runs = _split_runs(data.gun_on)
+    rec.send_columns(
+        "world/robot/gun/cone",
+        indexes=[_time(data.times_s[[a for a, _, _ in runs]])],
+        columns=rr.Mesh3D.columns(
+            albedo_factor=pack_rgba(np.array([_ON_CONE if on else _OFF_CONE for _, _, on in runs]))
+        ),
+    )
+    rec.log(
+        "world/robot/gun/axis",
+        rr.Arrows3D(vectors=[[0.0, 0.0, data.gun_standoff_mm]], colors=pack_rgba(np.array(_ON)), radii=2.0),
+        static=True,
+    )
+
+
+def log_links(rec: rr.RecordingStream, data: RecordingData) -> None:
+    """Each link: a static box or cylinder in its frame, the frame's world pose on the timeline."""
+    for link in data.links:
+        path = f"world/robot/links/{link.name}"
+        shape = link.shape
+        color = pack_rgba(np.array(shape.color))
+        if isinstance(shape, BoxShape):
+            visual = rr.Boxes3D(
+                half_sizes=[shape.half_sizes_mm],
+                centers=[shape.origin_mm],
+                quaternions=[rr.Quaternion(xyzw=shape.origin_quat_xyzw)],
+                colors=color,
+                fill_mode="Solid",
+            )
+        elif isinstance(shape, CylinderShape):
+            visual = rr.Cylinders3D(
+                lengths=[shape.length_mm],
+                radii=[shape.radius_mm],
+                centers=[shape.origin_mm],
+                quaternions=[rr.Quaternion(xyzw=shape.origin_quat_xyzw)],
+                colors=color,
+                fill_mode="Solid",
+            )
+        else:
+            raise ConfigError(f"link {link.name!r}: shape {type(shape).__name__} is not a box or cylinder")
+        rec.log(path, visual, static=True)
+        rec.send_columns(
+            path,
+            indexes=[_time(data.times_s)],
+            columns=rr.Transform3D.columns(
+                translation=link.positions_mm,
+                quaternion=_unit_quats(link.quaternions_xyzw, f"link {link.name} quaternions_xyzw"),
+            ),
+        )
+
+
+def _scalars(rec: rr.RecordingStream, path: str, times: np.ndarray, values: np.ndarray, name: str, **style):
+    rec.log(path, rr.SeriesLines(names=name, **style), static=True)
+    rec.send_columns(path, indexes=[_time(times)], columns=rr.Scalars.columns(scalars=np.asarray(values, float)))
+
+
+def log_plots(rec: rr.RecordingStream, data: RecordingData) -> None:
+    """Gun on/off, tool speed, joint positions and film statistics as time series under plots/."""
+    t = data.times_s
+    _scalars(rec, "plots/gun/on", t, data.gun_on.astype(float), "gun on", interpolation_mode="StepAfter")
+    _scalars(rec, "plots/gun/speed_mm_s", t, data.tool_speed_mm_s, "tool speed mm/s")
+    for j, name in enumerate(data.joint_names):
+        _scalars(rec, f"plots/joints/{name}_rad", t, data.joint_positions_rad[:, j], f"{name} rad")
+    mean, within = film_statistics(
+        data.film_thickness_mm, vertex_areas(data.vertices_mm, data.faces), data.target_mm, data.tolerance
+    )
+    ft = data.film_times_s
+    _scalars(rec, "plots/film/mean_thickness_mm", ft, mean, "mean thickness mm")
+    _scalars(rec, "plots/film/target_mm", ft[[0, -1]], [data.target_mm] * 2, "target mm", colors=[0x808080FF])
+    _scalars(rec, "plots/film/within_tolerance", ft, within, f"area within ±{data.tolerance:.0%}")
+
+
+def blueprint() -> rrb.Blueprint:
+    """A 3D view (film tab, patches tab) beside the plots (gun, speed, joints, film)."""
+    film = rrb.Spatial3DView(name="Film", origin="world", contents=["+ world/**", "- world/patches/**"])
+    patches = rrb.Spatial3DView(name="Patches", origin="world", contents=["+ world/**", "- world/part/**"])
+    plots = rrb.Vertical(
+        rrb.TimeSeriesView(name="Gun on", origin="plots/gun/on"),
+        rrb.TimeSeriesView(name="Tool speed (mm/s)", origin="plots/gun/speed_mm_s"),
+        rrb.TimeSeriesView(name="Joints (rad)", origin="plots/joints"),
+        rrb.TimeSeriesView(
+            name="Film thickness (mm)",
+            contents=["+ plots/film/mean_thickness_mm", "+ plots/film/target_mm"],
+        ),
+        rrb.TimeSeriesView(name="Area within tolerance", origin="plots/film/within_tolerance"),
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(rrb.Tabs(film, patches), plots, column_shares=[3, 2]),
+        rrb.TimePanel(state="expanded"),
+        collapse_panels=False,
+    )
+
+
+def log_recording(
+    rec: rr.RecordingStream, data: RecordingData, max_film_frames: int = DEFAULT_MAX_FILM_FRAMES
+) -> int:
+    """Log all of `data` through `rec`; returns the number of film frames logged."""
+    rec.send_recording_name(data.name)
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    frames = log_part(rec, data, max_film_frames)
+    log_patches(rec, data)
+    log_paths(rec, data)
+    log_gun(rec, data)
+    log_links(rec, data)
+    log_plots(rec, data)
+    return frames
+
+
+def write_recording(
+    data: RecordingData, path: str | os.PathLike, *, max_film_frames: int = DEFAULT_MAX_FILM_FRAMES
+) -> Path:
+    """Write `data` as a rerun recording at `path` (usually `recording.rrd`), atomically; returns the path.
+
+    The blueprint (a 3D view beside the plots) is stored in the file as the default layout.
+    """
+    path = Path(path)
+    if path.suffix != ".rrd":
+        raise ConfigError(f"{path}: a rerun recording must end in .rrd")
+    frame_indices(len(data.film_times_s), max_film_frames)  # check the parameter before any output
+    with atomic_path(path) as tmp:
+        rec = rr.RecordingStream("opl")
+        try:
+            rec.save(tmp, default_blueprint=blueprint())
+            log_recording(rec, data, max_film_frames)
+            rec.flush()
+        finally:
+            rec.disconnect()  # closes the file (and writes its footer) on success and on failure
+    return path
