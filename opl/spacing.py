@@ -76,7 +76,7 @@ def two_stroke_profile(gun: GunModel, w_mm: float, x_mm: np.ndarray) -> np.ndarr
 
 def raster_profile(gun: GunModel, w_mm: float, x_mm: np.ndarray) -> np.ndarray:
     """v-free film of the infinite raster with strokes at k w, every overlapping k included (mm^2/s)."""
-    x = np.asarray(x_mm, dtype=float)
+    x = np.mod(np.asarray(x_mm, dtype=float), w_mm)  # the film is w-periodic
     reach = int(math.ceil(gun.half_width_mm / w_mm)) + 1
     k = np.arange(-reach, reach + 2)
     return gun.stroke_profile(x[..., None] - k * w_mm, 1.0).sum(axis=-1)
