@@ -1,0 +1,8 @@
+"""The robot stage of OPL: tool path (world, mm) -> joint path -> timed joint trajectory -> simulated
+execution, for the ABB IRB 52 paint robot with a spray gun (robots/irb52/irb52.urdf).
+
+Units: mm, s, rad, as in the rest of OPL; metres appear only where PyBullet and the URDF are touched.
+Modules: model (limits and geometry constants), kinematics (FK/IK, tool path -> JointPath),
+timing (toppra strokes + ruckig moves -> JointTrajectory), collision (clearance to part and floor),
+execution (PyBullet replay -> ExecutionLog), trajectory_csv (CSV read/write), synthetic (test rasters).
+"""

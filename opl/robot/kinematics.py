@@ -1,0 +1,569 @@
+"""Forward and inverse kinematics of the robot's tcp (analytic, OPW), and IK of a whole tool path.
+
+Poses are (4, 4) homogeneous transforms in mm: the tcp frame (z = spray direction, x = footprint long
+axis, y = motion direction) in the world frame unless a name says `base`. The robot base frame has the
+world's axes and sits at `RobotModel.base_position_mm`.
+
+IK branches are the eight OPW slots of py-opw-kinematics (`slot = 4 * wrist_flip + 2 * shoulder +
+elbow`). A stroke is solved on one branch from its first sample to its last, with j1..j6 unwrapped to
+the nearest neighbour and shifted by whole turns (j4 +-200 deg, j6 +-400 deg allow two copies) to stay
+inside the limits. The branch is chosen per patch: the one that reaches most of its strokes, then the
+one that keeps farthest from joint limits and the wrist singularity (capped at a comfort margin), then
+the one nearest the previous configuration.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from py_opw_kinematics import KinematicModel, Robot
+from scipy.spatial.transform import RigidTransform, Rotation, Slerp
+
+from opl.errors import ConfigError, GeometryError, KinematicsError
+from opl.robot.model import (
+    COMFORT_MARGIN_RAD,
+    MAX_JOINT_STEP_RAD,
+    OPW_FLANGE_TO_LINK6,
+    RobotModel,
+)
+from opl.toolpath import Segment, ToolPath
+
+N_BRANCHES = 8
+TWO_PI = 2.0 * math.pi
+_TURN_SHIFTS = np.arange(-2, 3)  # whole-turn copies tried for every joint
+
+# Densification of tool-path segments before IK (the timing spline needs a dense joint path).
+DEFAULT_MAX_STEP_MM = 10.0
+DEFAULT_MAX_STEP_RAD = math.radians(5.0)
+
+
+# --------------------------------------------------------------------------------------------------
+# The analytic solver for one robot model
+
+
+_SOLVERS: dict = {}
+
+
+def _solver(robot: RobotModel) -> tuple[Robot, RigidTransform]:
+    """The py-opw-kinematics robot (radians, mm) and its OPW-flange-to-tcp transform, cached."""
+    p = robot.opw_parameters_mm
+    key = (tuple(sorted(p.items())), tuple(robot.opw_offsets_rad), tuple(robot.opw_flip_axes),
+           robot.flange_to_tcp.tobytes())
+    if key not in _SOLVERS:
+        model = KinematicModel(
+            a1=float(p["a1"]), a2=float(p["a2"]), b=float(p["b"]), c1=float(p["c1"]),
+            c2=float(p["c2"]), c3=float(p["c3"]), c4=float(p["c4"]),
+            offsets=tuple(float(v) for v in robot.opw_offsets_rad),
+            flip_axes=tuple(bool(v) for v in robot.opw_flip_axes),
+        )
+        ee = RigidTransform.from_matrix(OPW_FLANGE_TO_LINK6 @ robot.flange_to_tcp)
+        _SOLVERS[key] = (Robot(model, degrees=False), ee)
+    return _SOLVERS[key]
+
+
+def poses_from(positions_mm, rotations) -> np.ndarray:
+    """(n, 4, 4) transforms from (n, 3) positions (mm) and (n, 3, 3) rotation matrices."""
+    p = np.asarray(positions_mm, dtype=float).reshape(-1, 3)
+    r = np.asarray(rotations, dtype=float).reshape(-1, 3, 3)
+    t = np.zeros((len(p), 4, 4))
+    t[:, :3, :3] = r
+    t[:, :3, 3] = p
+    t[:, 3, 3] = 1.0
+    return t
+
+
+def world_to_base(robot: RobotModel, poses_world: np.ndarray) -> np.ndarray:
+    """(n, 4, 4) world poses (mm) expressed in the robot base frame."""
+    t = np.array(poses_world, dtype=float).reshape(-1, 4, 4)
+    t[:, :3, 3] -= robot.base_position_mm
+    return t
+
+
+def base_to_world(robot: RobotModel, poses_base: np.ndarray) -> np.ndarray:
+    """(n, 4, 4) base-frame poses (mm) expressed in the world."""
+    t = np.array(poses_base, dtype=float).reshape(-1, 4, 4)
+    t[:, :3, 3] += robot.base_position_mm
+    return t
+
+
+def forward_kinematics(robot: RobotModel, q) -> np.ndarray:
+    """(n, 4, 4) world tcp poses (mm) for (n, 6) joint angles (rad); a (6,) q gives (1, 4, 4)."""
+    q = np.ascontiguousarray(np.atleast_2d(np.asarray(q, dtype=float)))
+    if q.ndim != 2 or q.shape[1] != 6:
+        raise ConfigError(f"joint array of shape {q.shape}: want (n, 6)")
+    solver, ee = _solver(robot)
+    t = solver.batch_forward(q, ee_transform=ee).as_matrix().reshape(-1, 4, 4)
+    return base_to_world(robot, t)
+
+
+@dataclass(frozen=True)
+class IKBranches:
+    """All eight IK branches of n poses.
+
+    joints: (n, 8, 6) rad, each joint in (-pi, pi], NaN where the branch does not exist (no whole-turn
+    shift applied, limits not applied). extension_mm: (n,) distance of the wrist centre inside the
+    reachable annulus of the shoulder (negative: out of reach by that much).
+    """
+
+    joints: np.ndarray
+    extension_mm: np.ndarray
+
+
+def inverse_kinematics(robot: RobotModel, poses_world) -> IKBranches:
+    """All eight IK branches of (n, 4, 4) world tcp poses (mm)."""
+    t = world_to_base(robot, poses_world)
+    solver, ee = _solver(robot)
+    reach = solver.reach(RigidTransform.from_matrix(t), ee_transform=ee)
+    return IKBranches(joints=np.asarray(reach.joints), extension_mm=np.asarray(reach.extension))
+
+
+def _shift_into_limits(robot: RobotModel, q: np.ndarray, q_near: np.ndarray | None) -> np.ndarray | None:
+    """`q` (6,) moved by whole turns per joint into the limits, nearest `q_near`; None if impossible."""
+    out = np.empty(6)
+    for j in range(6):
+        cands = q[j] + TWO_PI * _TURN_SHIFTS
+        ok = (cands >= robot.lower_rad[j]) & (cands <= robot.upper_rad[j])
+        if not ok.any():
+            return None
+        cands = cands[ok]
+        ref = q_near[j] if q_near is not None else 0.5 * (robot.lower_rad[j] + robot.upper_rad[j])
+        out[j] = cands[np.argmin(np.abs(cands - ref))]
+    return out
+
+
+def solve_pose(robot: RobotModel, pose_world, q_near=None, branch: int | None = None) -> np.ndarray:
+    """Joint angles (6,) rad reaching one world tcp pose (4, 4) mm inside the limits.
+
+    With `branch`, only that OPW slot; otherwise the solution nearest `q_near` (6,) (the home pose when
+    None). Raises KinematicsError when the pose cannot be reached within the limits.
+    """
+    q_near = robot.home_q_rad if q_near is None else np.asarray(q_near, dtype=float)
+    ik = inverse_kinematics(robot, np.asarray(pose_world, dtype=float).reshape(1, 4, 4))
+    slots = range(N_BRANCHES) if branch is None else [int(branch)]
+    best, best_d = None, math.inf
+    for b in slots:
+        q = ik.joints[0, b]
+        if np.isnan(q).any():
+            continue
+        q = _shift_into_limits(robot, q, q_near)
+        if q is None:
+            continue
+        d = float(np.linalg.norm(q - q_near))
+        if d < best_d:
+            best, best_d = q, d
+    if best is None:
+        pos = np.asarray(pose_world)[:3, 3]
+        raise KinematicsError(
+            f"pose at ({pos[0]:.1f}, {pos[1]:.1f}, {pos[2]:.1f}) mm unreachable: "
+            f"{_no_branch_reason(robot, ik, 0)}")
+    return best
+
+
+# --------------------------------------------------------------------------------------------------
+# IK of a tool path
+
+
+@dataclass(frozen=True)
+class SegmentJoints:
+    """One reachable tool-path segment solved on one IK branch.
+
+    segment_index: position in ToolPath.segments. positions_mm (m, 3) and rotations (m, 3, 3): the
+    world tcp poses after densifying the segment's samples (steps <= max_step_mm / max_step_rad).
+    source_index: (m,) where each dense sample lies along the original samples (i + fraction).
+    q: (m, 6) rad. branch: OPW slot. limit_margin_rad: smallest distance of any joint to its limits;
+    wrist_angle_rad: smallest |j5| (distance from the wrist singularity), over the segment. flipped: the
+    gun is turned half a turn about its spray axis from the planned rotations (symmetric footprint).
+    Strokes hold every dense sample; gun-off segments (approach, retreat, transition) only their free
+    end poses (source_index says which original samples), which the timing visits at rest.
+    """
+
+    segment_index: int
+    kind: str
+    patch: int
+    stroke: int
+    gun_on: bool
+    speed_mm_s: float
+    positions_mm: np.ndarray
+    rotations: np.ndarray
+    source_index: np.ndarray
+    q: np.ndarray
+    branch: int
+    limit_margin_rad: float
+    wrist_angle_rad: float
+    flipped: bool = False
+
+    @property
+    def arc_mm(self) -> np.ndarray:
+        """(m,) cumulative tcp path length from the first sample (mm)."""
+        step = np.linalg.norm(np.diff(self.positions_mm, axis=0), axis=1)
+        return np.concatenate([[0.0], np.cumsum(step)])
+
+
+@dataclass(frozen=True)
+class UnreachableSegment:
+    """A segment left out of the joint path, and why.
+
+    samples: indices of the offending original samples (all of them when no single branch covers the
+    segment although each sample is reachable). sample_ok: (n,) True where the original sample is
+    reachable within the limits on some branch; sample_reasons: (n,) '' where ok.
+    """
+
+    segment_index: int
+    kind: str
+    patch: int
+    stroke: int
+    samples: tuple[int, ...]
+    reason: str
+    sample_ok: np.ndarray
+    sample_reasons: tuple[str, ...]
+
+    @property
+    def message(self) -> str:
+        if self.kind == "stroke":
+            what = f"stroke {self.stroke} of patch {self.patch}"
+        else:
+            what = f"{self.kind} segment {self.segment_index} (patch {self.patch})"
+        return f"{what}: {self.reason} at samples {_ranges(self.samples)}"
+
+
+@dataclass(frozen=True)
+class JointPath:
+    """The tool path in joint space.
+
+    segments: the reachable segments in tool-path order. unreachable: the left-out ones (the caller
+    decides what to do with them). patch_branches: {patch id: preferred OPW slot}.
+    """
+
+    segments: tuple[SegmentJoints, ...]
+    unreachable: tuple[UnreachableSegment, ...]
+    patch_branches: dict = field(default_factory=dict)
+
+    @property
+    def strokes(self) -> tuple[SegmentJoints, ...]:
+        return tuple(s for s in self.segments if s.kind == "stroke")
+
+    @property
+    def unreachable_strokes(self) -> tuple[UnreachableSegment, ...]:
+        return tuple(u for u in self.unreachable if u.kind == "stroke")
+
+
+def _ranges(idx) -> str:
+    """'0-3, 7, 9-10' for sorted integer indices."""
+    idx = list(idx)
+    if not idx:
+        return "-"
+    parts, start, prev = [], idx[0], idx[0]
+    for i in idx[1:] + [None]:
+        if i is not None and i == prev + 1:
+            prev = i
+            continue
+        parts.append(f"{start}" if start == prev else f"{start}-{prev}")
+        if i is not None:
+            start = prev = i
+    return ", ".join(parts)
+
+
+def densify(segment: Segment, max_step_mm: float = DEFAULT_MAX_STEP_MM,
+            max_step_rad: float = DEFAULT_MAX_STEP_RAD) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Insert samples so that no step exceeds `max_step_mm` or `max_step_rad`.
+
+    Positions are interpolated linearly, rotations by slerp. Returns positions (m, 3) mm, rotations
+    (m, 3, 3) and source_index (m,) (i + fraction along the original samples).
+    """
+    p, r = segment.positions_mm, segment.rotations
+    n = len(p)
+    if n == 0:
+        raise GeometryError(f"{segment.kind} segment (patch {segment.patch}, stroke {segment.stroke}) "
+                            "has no samples")
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(r))):
+        raise GeometryError(f"{segment.kind} segment (patch {segment.patch}, stroke {segment.stroke}) "
+                            "has non-finite poses")
+    ortho = np.abs(np.einsum("nji,njk->nik", r, r) - np.eye(3)).max(axis=(1, 2))
+    bad = np.flatnonzero((ortho > 1e-6) | (np.linalg.det(r) < 0))
+    if bad.size:
+        raise GeometryError(f"{segment.kind} segment (patch {segment.patch}, stroke {segment.stroke}): "
+                            f"sample {bad[0]} rotation is not a proper rotation (error {ortho[bad[0]]:.2g})")
+    if n == 1:
+        return p.copy(), r.copy(), np.zeros(1)
+    rot = Rotation.from_matrix(r)
+    step_len = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    step_ang = (rot[:-1].inv() * rot[1:]).magnitude()
+    n_sub = np.maximum(1, np.ceil(np.maximum(step_len / max_step_mm, step_ang / max_step_rad))).astype(int)
+    frac = np.concatenate([np.arange(k) / k + i for i, k in enumerate(n_sub)] + [np.array([n - 1.0])])
+    i0 = np.minimum(np.floor(frac).astype(int), n - 2)
+    w = (frac - i0)[:, None]
+    pos = p[i0] * (1 - w) + p[i0 + 1] * w
+    rots = Slerp(np.arange(n, dtype=float), rot)(frac).as_matrix()
+    return pos, rots, frac
+
+
+@dataclass(frozen=True)
+class _BranchFit:
+    """One branch evaluated over a dense segment: q (m, 6) unwrapped and in limits, or a failure."""
+
+    branch: int
+    q: np.ndarray | None
+    reason: str
+    margin_rad: float = -math.inf
+    wrist_rad: float = -math.inf
+
+    @property
+    def ok(self) -> bool:
+        return self.q is not None
+
+    @property
+    def score(self) -> float:
+        return min(self.margin_rad, self.wrist_rad, COMFORT_MARGIN_RAD)
+
+
+def _fit_branch(robot: RobotModel, q_raw: np.ndarray, branch: int, q_near: np.ndarray | None) -> _BranchFit:
+    """Unwrap one branch (m, 6) along the segment and shift whole turns into the limits, nearest q_near."""
+    missing = np.isnan(q_raw).any(axis=1)
+    if missing.any():
+        return _BranchFit(branch, None, f"branch {branch} has no solution at {missing.sum()} samples")
+    q = np.unwrap(q_raw, axis=0)
+    if len(q) > 1:
+        step = np.abs(np.diff(q, axis=0))
+        worst = np.unravel_index(np.argmax(step), step.shape)
+        if step[worst] > MAX_JOINT_STEP_RAD:
+            i, j = int(worst[0]), int(worst[1])
+            j5 = math.degrees(float(np.min(np.abs(q_raw[i:i + 2, 4]))))
+            why = (f"crosses the wrist singularity (j5 = {j5:.1f} deg)" if j5 < 10.0 else
+                   f"j{j + 1} jumps {math.degrees(step[worst]):.0f} deg between neighbouring samples")
+            return _BranchFit(branch, None, f"branch {branch} {why}")
+    lo, hi = robot.lower_rad, robot.upper_rad
+    for j in range(6):
+        qmin, qmax = q[:, j].min(), q[:, j].max()
+        cands = TWO_PI * _TURN_SHIFTS
+        ok = (qmin + cands >= lo[j]) & (qmax + cands <= hi[j])
+        if not ok.any():
+            if qmax - qmin > hi[j] - lo[j]:
+                why = (f"j{j + 1} would sweep {math.degrees(qmax - qmin):.0f} deg "
+                       f"(range {math.degrees(hi[j] - lo[j]):.0f} deg)")
+            else:
+                k = cands[np.argmin(np.maximum(lo[j] - (qmin + cands), (qmax + cands) - hi[j]))]
+                v = qmin + k if qmin + k < lo[j] else qmax + k
+                lim = lo[j] if qmin + k < lo[j] else hi[j]
+                why = f"j{j + 1} = {math.degrees(v):.1f} deg beyond its limit {math.degrees(lim):.1f} deg"
+            return _BranchFit(branch, None, f"branch {branch}: {why}")
+        cands = cands[ok]
+        if q_near is not None:
+            k = cands[np.argmin(np.abs(q[0, j] + cands - q_near[j]))]
+        else:  # centre the segment's range in the limits
+            mid = 0.5 * (lo[j] + hi[j])
+            k = cands[np.argmin(np.abs(0.5 * (qmin + qmax) + cands - mid))]
+        q[:, j] += k
+    margin = float(np.min(np.minimum(q - lo, hi - q)))
+    a5 = np.abs(q[:, 4])
+    wrist = float(np.min(np.minimum(a5, math.pi - a5)))
+    return _BranchFit(branch, q, "", margin, wrist)
+
+
+def _no_branch_reason(robot: RobotModel, ik: IKBranches, i: int) -> str:
+    """Why original sample i of an IK result has no in-limit solution ('' if it has one)."""
+    q = ik.joints[i]
+    exists = ~np.isnan(q).any(axis=1)
+    if not exists.any():
+        ext = float(ik.extension_mm[i])
+        if ext < 0:
+            return f"pose unreachable (wrist centre {-ext:.0f} mm beyond the arm's reach)"
+        return "pose unreachable (no IK solution)"
+    worst_excess, text = math.inf, ""
+    for b in np.flatnonzero(exists):
+        excess, where = 0.0, ""
+        for j in range(6):
+            cands = q[b, j] + TWO_PI * _TURN_SHIFTS
+            over = np.maximum(robot.lower_rad[j] - cands, cands - robot.upper_rad[j])
+            k = int(np.argmin(over))
+            if over[k] > excess:
+                lim = robot.lower_rad[j] if cands[k] < robot.lower_rad[j] else robot.upper_rad[j]
+                excess, where = over[k], (f"j{j + 1} = {math.degrees(cands[k]):.1f} deg, "
+                                          f"limit {math.degrees(lim):.1f} deg")
+        if excess <= 0:
+            return ""
+        if excess < worst_excess:
+            worst_excess, text = excess, where
+    return f"outside the joint limits (best branch needs {text})"
+
+
+def _sample_reasons(robot: RobotModel, ik: IKBranches) -> tuple[np.ndarray, tuple[str, ...]]:
+    reasons = tuple(_no_branch_reason(robot, ik, i) for i in range(len(ik.joints)))
+    return np.array([r == "" for r in reasons]), reasons
+
+
+@dataclass
+class _Prepared:
+    index: int
+    segment: Segment
+    positions: np.ndarray
+    rotations: np.ndarray
+    source: np.ndarray
+    ik: IKBranches | None
+
+
+def _unreachable(robot: RobotModel, prep: _Prepared, fits: list[_BranchFit]) -> UnreachableSegment:
+    seg = prep.segment
+    ik_orig = inverse_kinematics(robot, poses_from(seg.positions_mm, seg.rotations))
+    ok, reasons = _sample_reasons(robot, ik_orig)
+    bad = tuple(int(i) for i in np.flatnonzero(~ok))
+    if bad:
+        first = reasons[bad[0]]
+        reason = first if all(reasons[i] == first for i in bad) else f"{first} (and others)"
+    else:
+        bad = tuple(range(len(seg.positions_mm)))
+        detail = "; ".join(f.reason for f in fits if f.reason and "no solution" not in f.reason)
+        reason = "no single IK branch covers the whole segment" + (f" ({detail})" if detail else "")
+    return UnreachableSegment(prep.index, seg.kind, seg.patch, seg.stroke, bad, reason, ok, reasons)
+
+
+def _to_joints(prep: _Prepared, fit: _BranchFit, flipped: bool) -> SegmentJoints:
+    seg = prep.segment
+    return SegmentJoints(flipped=flipped, 
+        segment_index=prep.index, kind=seg.kind, patch=seg.patch, stroke=seg.stroke, gun_on=seg.gun_on,
+        speed_mm_s=float(seg.speed_mm_s), positions_mm=prep.positions, rotations=prep.rotations,
+        source_index=prep.source, q=fit.q, branch=fit.branch, limit_margin_rad=fit.margin_rad,
+        wrist_angle_rad=fit.wrist_rad,
+    )
+
+
+FLIP_ABOUT_SPRAY = np.diag([-1.0, -1.0, 1.0])  # half a turn about the tcp z axis
+
+
+def _flipped(rotations: np.ndarray) -> np.ndarray:
+    return rotations @ FLIP_ABOUT_SPRAY
+
+
+def _fits(robot: RobotModel, prep: _Prepared, q_near: np.ndarray | None) -> list[_BranchFit]:
+    return [_fit_branch(robot, prep.ik.joints[:, b, :], b, q_near) for b in range(N_BRANCHES)]
+
+
+def _choose(fits: list[tuple[bool, _BranchFit]], q_near: np.ndarray, branch: int | None):
+    """Best (flip, fit): on `branch` if it fits, else any; most comfortable, then nearest q_near."""
+    ok = [(fl, f) for fl, f in fits if f.ok]
+    on_branch = [(fl, f) for fl, f in ok if f.branch == branch]
+    pool = on_branch or ok
+    if not pool:
+        return None
+    return max(pool, key=lambda c: (c[1].score, -float(np.linalg.norm(c[1].q[0] - q_near))))
+
+
+def solve_toolpath(robot: RobotModel, toolpath: ToolPath, q_start=None, symmetric_footprint: bool = True,
+                   max_step_mm: float = DEFAULT_MAX_STEP_MM,
+                   max_step_rad: float = DEFAULT_MAX_STEP_RAD) -> JointPath:
+    """Solve the IK of `toolpath` (world poses, mm): every stroke densely on one branch, and the
+    free end poses of the gun-off segments (approach start, retreat end, transition ends) as vias.
+
+    q_start (6,) rad: the configuration the program starts from (default: the robot's home); it breaks
+    ties between equally comfortable branches. symmetric_footprint: a stroke may be painted with the gun
+    turned half a turn about its spray axis (x, y -> -x, -y), which leaves a symmetric spray footprint
+    unchanged; `SegmentJoints.flipped` says where, and its rotations are the gun's actual ones. Turn
+    segments are not solved: the timing joins the strokes on either side directly. Unreachable strokes
+    and vias are listed in `JointPath.unreachable` and left out. Raises KinematicsError when no stroke
+    can be reached.
+    """
+    q_home = robot.home_q_rad if q_start is None else np.asarray(q_start, dtype=float)
+    segments = toolpath.segments
+    for i, seg in enumerate(segments):
+        if seg.kind == "stroke" and not (math.isfinite(seg.speed_mm_s) and seg.speed_mm_s > 0):
+            raise ConfigError(f"stroke {seg.stroke} of patch {seg.patch} (segment {i}): "
+                              f"speed_mm_s = {seg.speed_mm_s} must be a finite number > 0")
+    flips = (False, True) if symmetric_footprint else (False,)
+    stroke_idx = [i for i, s in enumerate(segments) if s.kind == "stroke"]
+    preps: dict[tuple[int, bool], _Prepared] = {}
+    for i in stroke_idx:
+        pos, rot, src = densify(segments[i], max_step_mm, max_step_rad)
+        for fl in flips:
+            r = _flipped(rot) if fl else rot
+            preps[i, fl] = _Prepared(i, segments[i], pos, r, src, inverse_kinematics(robot, poses_from(pos, r)))
+
+    # Pass 1: one preferred branch per patch, from each branch's fit over the patch's strokes.
+    patches: dict[int, list[int]] = {}
+    for i in stroke_idx:
+        patches.setdefault(segments[i].patch, []).append(i)
+    fit0 = {(i, fl): _fits(robot, preps[i, fl], None) for i in stroke_idx for fl in flips}
+    patch_branch: dict[int, int] = {}
+    q_ref = q_home
+    for patch, members in patches.items():
+        best_key, best_b = None, 0
+        for b in range(N_BRANCHES):
+            scores = [max((fit0[i, fl][b].score for fl in flips if fit0[i, fl][b].ok), default=None)
+                      for i in members]
+            scores = [sc for sc in scores if sc is not None]
+            if not scores:
+                continue
+            first = next(i for i in members if any(fit0[i, fl][b].ok for fl in flips))
+            dist = min(float(np.linalg.norm(f.q[0] - q_ref)) for fl in flips
+                       for f in [_fit_branch(robot, preps[first, fl].ik.joints[:, b, :], b, q_ref)] if f.ok)
+            key = (len(scores), min(scores), -dist)
+            if best_key is None or key > best_key:
+                best_key, best_b = key, b
+        patch_branch[patch] = best_b
+        for i in reversed(members):
+            oks = [fit0[i, fl][best_b] for fl in flips if fit0[i, fl][best_b].ok]
+            if oks:
+                q_ref = oks[0].q[-1]
+                break
+
+    # Pass 2: strokes on their patch's branch (else the best other one), continuous with the last one.
+    solved: dict[int, SegmentJoints] = {}
+    unreachable: dict[int, UnreachableSegment] = {}
+    q_prev = q_home
+    for i in stroke_idx:
+        cands = [(fl, f) for fl in flips for f in _fits(robot, preps[i, fl], q_prev)]
+        pick = _choose(cands, q_prev, patch_branch[segments[i].patch])
+        if pick is None:
+            unreachable[i] = _unreachable(robot, preps[i, False], [f for _, f in cands])
+            continue
+        solved[i] = _to_joints(preps[i, pick[0]], pick[1], pick[0])
+        q_prev = pick[1].q[-1]
+    if stroke_idx and not solved:
+        first = unreachable[stroke_idx[0]]
+        raise KinematicsError(f"no stroke of the tool path can be reached: the part is out of reach "
+                              f"({first.message})")
+
+    # Pass 3: the free ends of gun-off segments (not shared with a neighbouring stroke) become vias,
+    # solved nearest the configuration the robot comes from.
+    q_prev = q_home
+    for i, seg in enumerate(segments):
+        if i in solved:
+            q_prev = solved[i].q[-1]
+            continue
+        if seg.kind in ("stroke", "turn"):
+            continue
+        ends = []
+        for k, nb in ((0, i - 1), (len(seg.positions_mm) - 1, i + 1)):
+            if 0 <= nb < len(segments) and segments[nb].kind == "stroke":
+                other = segments[nb].positions_mm[-1 if nb < i else 0]
+                if np.linalg.norm(other - seg.positions_mm[k]) < 1e-3:
+                    continue
+            ends.append(k)
+        if len(ends) == 2 and np.linalg.norm(np.diff(seg.positions_mm[ends], axis=0)) < 1e-3:
+            ends = ends[1:]
+        if not ends:
+            continue
+        pos, rot = seg.positions_mm[ends], seg.rotations[ends]
+        qs, used_rot, used_flip, failures = [], [], False, []
+        for fl in flips:
+            r = _flipped(rot) if fl else rot
+            ik = inverse_kinematics(robot, poses_from(pos, r))
+            fits = _fits(robot, _Prepared(i, seg, pos, r, np.asarray(ends, float), ik), q_prev)
+            pick = _choose([(fl, f) for f in fits], q_prev, None)
+            if pick is not None:
+                d = float(np.linalg.norm(pick[1].q[0] - q_prev))
+                qs.append((d, pick[1], r, fl))
+            else:
+                failures = fits
+        if not qs:
+            src = _Prepared(i, seg, pos, rot, np.asarray(ends, float), inverse_kinematics(robot, poses_from(pos, rot)))
+            unreachable[i] = _unreachable(robot, src, failures)
+            continue
+        _, fit, r, fl = min(qs, key=lambda c: c[0])
+        solved[i] = _to_joints(_Prepared(i, seg, pos, r, np.asarray(ends, float), None), fit, fl)
+        q_prev = fit.q[-1]
+    return JointPath(
+        segments=tuple(solved[i] for i in sorted(solved)),
+        unreachable=tuple(unreachable[i] for i in sorted(unreachable)),
+        patch_branches=patch_branch,
+    )
