@@ -66,10 +66,20 @@ def film_rgba(thickness_mm, target_mm: float, tolerance: float) -> np.ndarray:
     return rgba
 
 
-def _film_colormap(target_mm: float, tolerance: float, vmax: float):
+def _film_norm(target_mm: float, tolerance: float, vmax: float):
+    """A piecewise-linear norm that gives the tolerance band a fifth of the colour bar."""
+    from matplotlib.colors import FuncNorm
+
+    x = np.array([0.0, target_mm * (1 - tolerance), target_mm * (1 + tolerance), vmax])
+    u = np.array([0.0, 0.4, 0.6, 1.0])
+    return FuncNorm((lambda t: np.interp(t, x, u), lambda w: np.interp(w, u, x)), vmin=0.0, vmax=vmax)
+
+
+def _film_colormap(target_mm: float, tolerance: float, norm):
+    """The film map as a matplotlib colormap on the normalised scale of `norm`."""
     from matplotlib.colors import ListedColormap
 
-    samples = np.linspace(0.0, vmax, 1024)
+    samples = norm.inverse(np.linspace(0.0, 1.0, 1024))
     return ListedColormap(film_rgba(samples, target_mm, tolerance) / 255.0, name="opl_film")
 
 
@@ -140,11 +150,41 @@ def _view_matrix(elev_deg: float, azim_deg: float) -> np.ndarray:
     """Rows: screen right, screen up, towards the viewer (orthographic, z up like matplotlib)."""
     e, a = np.radians(elev_deg), np.radians(azim_deg)
     towards = np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
-    up_hint = np.array([0.0, 0.0, 1.0]) if abs(np.sin(e)) < 0.999 else np.array([-np.sin(a), np.cos(a), 0.0])
+    if abs(np.sin(e)) < 0.999:
+        up_hint = np.array([0.0, 0.0, 1.0])
+    else:  # looking straight down (up) the z axis: up is where z would have been from a slightly lower view
+        up_hint = -np.sign(np.sin(e)) * np.array([np.cos(a), np.sin(a), 0.0])
     right = np.cross(up_hint, towards)
     right /= np.linalg.norm(right)
     up = np.cross(towards, right)
     return np.stack([right, up, towards])
+
+
+def _split_large(tri: np.ndarray, values: np.ndarray, max_edge: float, budget: int):
+    """Split triangles longer than `max_edge` into four (midpoints) while the count stays under `budget`.
+
+    Painter's-algorithm drawing sorts whole triangles by depth; long triangles beside small ones sort
+    wrongly, so they are cut down to the size of the rest first. tri (f, 3, 3), values (f,) copied.
+    """
+    while True:
+        edges = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1)
+        big = np.flatnonzero(edges > max_edge)
+        if len(big) == 0 or len(tri) + 3 * len(big) > budget:
+            return tri, values
+        t = tri[big]
+        m01, m12, m20 = (t[:, 0] + t[:, 1]) / 2, (t[:, 1] + t[:, 2]) / 2, (t[:, 2] + t[:, 0]) / 2
+        children = np.concatenate(
+            [
+                np.stack([t[:, 0], m01, m20], 1),
+                np.stack([m01, t[:, 1], m12], 1),
+                np.stack([m20, m12, t[:, 2]], 1),
+                np.stack([m01, m12, m20], 1),
+            ]
+        )
+        keep = np.ones(len(tri), bool)
+        keep[big] = False
+        tri = np.concatenate([tri[keep], children])
+        values = np.concatenate([values[keep], np.tile(values[big], 4)])
 
 
 def _views(view) -> list[tuple[str, float, float]]:
@@ -180,12 +220,12 @@ def plot_part_film(
 
     vertices (n, 3) mm, faces (f, 3) int, face_thickness_mm (f,). view: a name from VIEWS, an
     (elev_deg, azim_deg) pair, or a list of up to 4 of them (one panel each). Orthographic projection,
-    faces drawn back to front and shaded by their angle to the viewer; meshes above `max_faces` faces
+    faces drawn back to front (long triangles split first so they sort right) and shaded by their angle
+    to the viewer; meshes above `max_faces` faces
     are drawn from an even subsample of faces (the colours stay exact, small gaps may show).
     """
     from matplotlib.cm import ScalarMappable
     from matplotlib.collections import PolyCollection
-    from matplotlib.colors import Normalize
     from matplotlib.figure import Figure
 
     _check_target(target_mm, tolerance)
@@ -207,6 +247,8 @@ def plot_part_film(
         keep = np.linspace(0, len(f) - 1, max_faces).astype(np.int64)
         f, th = f[keep], th[keep]
     tri = v[f]  # (f, 3, 3)
+    diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
+    tri, th = _split_large(tri, th, max_edge=diag / 40.0, budget=max(max_faces, len(tri)))
     normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     nn = np.linalg.norm(normals, axis=1, keepdims=True)
     normals = np.divide(normals, nn, out=np.zeros_like(normals), where=nn > 0)
@@ -237,7 +279,8 @@ def plot_part_film(
         ax.set_axis_off()
         ax.set_title(label, fontsize=10)
     cax = fig.add_subplot(gs[0, -1])
-    mappable = ScalarMappable(norm=Normalize(0.0, vmax), cmap=_film_colormap(target_mm, tolerance, vmax))
+    norm = _film_norm(target_mm, tolerance, vmax)
+    mappable = ScalarMappable(norm=norm, cmap=_film_colormap(target_mm, tolerance, norm))
     bar = fig.colorbar(mappable, cax=cax, extend="max")
     ticks = [0.0, target_mm * (1 - tolerance), target_mm, target_mm * (1 + tolerance), vmax]
     bar.set_ticks(ticks)

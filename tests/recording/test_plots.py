@@ -1,0 +1,61 @@
+import os
+import time
+
+import numpy as np
+import pytest
+
+from opl.errors import ConfigError
+from opl.plots import film_rgba, plot_part_film, plot_thickness_histogram, within_fraction
+
+from .conftest import panel
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def test_film_colours_blue_green_red():
+    thin, ok, thick = film_rgba(np.array([0.2, 1.0, 1.6]), target_mm=1.0, tolerance=0.1).astype(int)
+    assert thin[2] > max(thin[:2]) and ok[1] > max(ok[0], ok[2]) and thick[0] > max(thick[1:3])
+    assert film_rgba(np.zeros((2, 3)), 1.0, 0.1).shape == (2, 3, 4)
+    with pytest.raises(ConfigError, match="target_mm"):
+        film_rgba([1.0], 0.0, 0.1)
+
+
+def test_within_fraction_closed_form():
+    assert within_fraction([1.0, 1.2, 0.95], [2.0, 1.0, 1.0], 1.0, 0.1) == pytest.approx(0.75)
+
+
+def test_histogram_png(tmp_path):
+    rng = np.random.default_rng(1)
+    t = rng.normal(0.05, 0.006, 5000)
+    a = rng.uniform(1, 3, 5000)
+    path = plot_thickness_histogram(t, a, 0.05, 0.1, tmp_path / "hist.png")
+    assert path.read_bytes()[:8] == PNG
+    assert os.listdir(tmp_path) == ["hist.png"]
+    with pytest.raises(ConfigError, match="area_mm2"):
+        plot_thickness_histogram(t, a[:10], 0.05, 0.1, tmp_path / "bad.png")
+    assert os.listdir(tmp_path) == ["hist.png"]
+
+
+def test_part_film_png_fast_for_50k_faces(tmp_path):
+    v, f = panel(160, 160)  # 50,562 faces
+    assert len(f) > 50_000
+    c = v[f].mean(axis=1)
+    th = 0.05 * (1 + 0.4 * np.sin(c[:, 0] / 80) * np.cos(c[:, 1] / 60))
+    start = time.perf_counter()
+    path = plot_part_film(v, f, th, 0.05, 0.1, tmp_path / "film.png")
+    elapsed = time.perf_counter() - start
+    assert path.read_bytes()[:8] == PNG
+    assert os.listdir(tmp_path) == ["film.png"]
+    assert elapsed < 10.0, f"{elapsed:.1f} s"  # about 2-3 s on 2 cores
+
+
+def test_part_film_views(tmp_path):
+    v, f = panel(10, 8)
+    th = np.full(len(f), 0.05)
+    plot_part_film(v, f, th, 0.05, 0.1, tmp_path / "one.png", view="top")
+    plot_part_film(v, f, th, 0.05, 0.1, tmp_path / "pair.png", view=(20, 45))
+    with pytest.raises(ConfigError, match="view 'sideways'"):
+        plot_part_film(v, f, th, 0.05, 0.1, tmp_path / "bad.png", view="sideways")
+    with pytest.raises(ConfigError, match="face_thickness_mm"):
+        plot_part_film(v, f, th[:3], 0.05, 0.1, tmp_path / "bad.png")
+    assert sorted(os.listdir(tmp_path)) == ["one.png", "pair.png"]
