@@ -188,7 +188,8 @@ def _split_large(tri: np.ndarray, values: np.ndarray, max_edge: float, budget: i
 
 
 def _views(view) -> list[tuple[str, float, float]]:
-    single = isinstance(view, str) or (len(view) == 2 and all(isinstance(x, (int, float, np.number)) for x in view))
+    pair = len(view) == 2 and all(isinstance(x, (int, float, np.number)) for x in view)
+    single = isinstance(view, str) or pair
     items = [view] if single else list(view)
     out = []
     for item in items:
@@ -286,6 +287,7 @@ def plot_part_film(
     bar.set_ticks(ticks)
     bar.set_ticklabels([f"{x:.3g}" for x in ticks])
     bar.set_label("film thickness (mm)")
-    fig.suptitle(title or f"Predicted film: target {target_mm:g} mm ±{tolerance:.0%} ({frac:.1%} of the area within)")
+    default = f"Predicted film: target {target_mm:g} mm ±{tolerance:.0%} ({frac:.1%} of the area within)"
+    fig.suptitle(title or default)
     fig.subplots_adjust(left=0.02, right=0.93, bottom=0.04, top=0.88, wspace=0.05)
     return _save(fig, path, dpi=110)

@@ -225,3 +225,14 @@ def test_pack_and_patch_colours():
     c = patch_colors(np.arange(20))
     assert len({tuple(x) for x in c}) == 20
     assert tuple(patch_colors([-1])[0]) == (150, 150, 150, 255)
+
+
+def test_rerun_cli_verifies_the_file(written):
+    """The rerun CLI's own loader accepts the file (an independent reader of the format)."""
+    import subprocess
+
+    from opl.commands.view import rerun_command
+
+    path, _ = written
+    result = subprocess.run([*rerun_command(), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
