@@ -46,8 +46,12 @@ DEFAULT_MAX_STEP_RAD = math.radians(5.0)
 _SOLVERS: dict = {}
 
 
-def _solver(robot: RobotModel) -> tuple[Robot, RigidTransform]:
-    """The py-opw-kinematics robot (radians, mm) and its OPW-flange-to-tcp transform, cached."""
+def _solver(robot: RobotModel) -> tuple[Robot, np.ndarray]:
+    """The py-opw-kinematics robot (radians, mm) and the (4, 4) OPW-flange-to-tcp transform, cached.
+
+    The tcp transform is composed here rather than passed as py-opw-kinematics' `ee_transform`: that
+    applies the tool translation in the rotated tool frame (t + R R_ee t_ee), not as T @ T_ee.
+    """
     p = robot.opw_parameters_mm
     key = (tuple(sorted(p.items())), tuple(robot.opw_offsets_rad), tuple(robot.opw_flip_axes),
            robot.flange_to_tcp.tobytes())
@@ -58,8 +62,7 @@ def _solver(robot: RobotModel) -> tuple[Robot, RigidTransform]:
             offsets=tuple(float(v) for v in robot.opw_offsets_rad),
             flip_axes=tuple(bool(v) for v in robot.opw_flip_axes),
         )
-        ee = RigidTransform.from_matrix(OPW_FLANGE_TO_LINK6 @ robot.flange_to_tcp)
-        _SOLVERS[key] = (Robot(model, degrees=False), ee)
+        _SOLVERS[key] = (Robot(model, degrees=False), OPW_FLANGE_TO_LINK6 @ robot.flange_to_tcp)
     return _SOLVERS[key]
 
 
@@ -94,8 +97,8 @@ def forward_kinematics(robot: RobotModel, q) -> np.ndarray:
     if q.ndim != 2 or q.shape[1] != 6:
         raise ConfigError(f"joint array of shape {q.shape}: want (n, 6)")
     solver, ee = _solver(robot)
-    t = solver.batch_forward(q, ee_transform=ee).as_matrix().reshape(-1, 4, 4)
-    return base_to_world(robot, t)
+    flange = solver.batch_forward(q).as_matrix().reshape(-1, 4, 4)
+    return base_to_world(robot, flange @ ee)
 
 
 @dataclass(frozen=True)
@@ -113,9 +116,9 @@ class IKBranches:
 
 def inverse_kinematics(robot: RobotModel, poses_world) -> IKBranches:
     """All eight IK branches of (n, 4, 4) world tcp poses (mm)."""
-    t = world_to_base(robot, poses_world)
     solver, ee = _solver(robot)
-    reach = solver.reach(RigidTransform.from_matrix(t), ee_transform=ee)
+    flange = world_to_base(robot, poses_world) @ np.linalg.inv(ee)
+    reach = solver.reach(RigidTransform.from_matrix(flange))
     return IKBranches(joints=np.asarray(reach.joints), extension_mm=np.asarray(reach.extension))
 
 

@@ -1,0 +1,117 @@
+"""Clearance of the arm and gun to the part and the floor along a joint trajectory.
+
+PyBullet's getClosestPoints between each robot link and the part (a static concave mesh, world mm) and,
+optionally, the floor (the world's z = 0 plane), within a small margin. Keep the margin small (tens of
+mm): against a concave mesh PyBullet returns one point per triangle within it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as pb
+
+from opl.errors import ConfigError
+from opl.robot.bullet import MM, BulletWorld
+from opl.robot.model import RobotModel
+
+DEFAULT_MARGIN_MM = 10.0
+# Links that stand on the floor by construction (the base) are not checked against it.
+FLOOR_EXEMPT_LINKS = ("base_link",)
+
+
+@dataclass(frozen=True)
+class Contact:
+    """A robot link closer than the margin to an obstacle at one trajectory sample.
+
+    distance_mm < 0 is penetration. point_mm (3,): the closest point on the link (world mm).
+    """
+
+    sample: int
+    time_s: float
+    link: str
+    obstacle: str  # "part" or "floor"
+    distance_mm: float
+    point_mm: np.ndarray
+
+    @property
+    def message(self) -> str:
+        state = "penetrates" if self.distance_mm < 0 else "is within"
+        return (f"t = {self.time_s:.3f} s (sample {self.sample}): {self.link} {state} the {self.obstacle} "
+                f"({self.distance_mm:+.1f} mm)")
+
+
+@dataclass(frozen=True)
+class CollisionReport:
+    """Contacts (the closest one per sample, link and obstacle) over the checked samples."""
+
+    contacts: tuple[Contact, ...]
+    checked_samples: np.ndarray
+    margin_mm: float
+
+    @property
+    def ok(self) -> bool:
+        return not self.contacts
+
+    @property
+    def samples(self) -> np.ndarray:
+        """Sorted unique sample indices with a contact."""
+        return np.unique([c.sample for c in self.contacts]).astype(int)
+
+    @property
+    def min_distance_mm(self) -> float:
+        """Smallest distance among the contacts (inf when there is none within the margin)."""
+        return min((c.distance_mm for c in self.contacts), default=float("inf"))
+
+    def summary(self, limit: int = 10) -> list[str]:
+        """One line per link and obstacle: how many samples, the first time and the worst distance."""
+        groups: dict[tuple[str, str], list[Contact]] = {}
+        for c in self.contacts:
+            groups.setdefault((c.link, c.obstacle), []).append(c)
+        lines = []
+        for (link, obstacle), cs in sorted(groups.items()):
+            worst = min(cs, key=lambda c: c.distance_mm)
+            lines.append(f"{link} near the {obstacle} at {len(cs)} samples from t = {cs[0].time_s:.3f} s, "
+                         f"closest {worst.distance_mm:+.1f} mm at t = {worst.time_s:.3f} s")
+        return lines[:limit]
+
+
+def check_collisions(robot: RobotModel, time_s, q, part_mesh=None, floor: bool = True,
+                     margin_mm: float = DEFAULT_MARGIN_MM, stride: int = 1) -> CollisionReport:
+    """Check robot links against the part and floor at every `stride`-th sample.
+
+    time_s (n,) s and q (n, 6) rad (e.g. JointTrajectory.time_s, .q); part_mesh: a trimesh-like mesh
+    (vertices (v, 3) world mm, faces (f, 3)) or None.
+    """
+    t = np.asarray(time_s, dtype=float)
+    q = np.asarray(q, dtype=float)
+    if q.ndim != 2 or q.shape[1] != 6 or len(t) != len(q):
+        raise ConfigError(f"check_collisions: time_s {t.shape} and q {q.shape} want (n,) and (n, 6)")
+    if not margin_mm > 0 or stride < 1:
+        raise ConfigError(f"check_collisions: margin_mm = {margin_mm} must be > 0, stride = {stride} >= 1")
+    samples = np.arange(0, len(q), int(stride))
+    if len(q) and samples[-1] != len(q) - 1:
+        samples = np.append(samples, len(q) - 1)
+    contacts: list[Contact] = []
+    with BulletWorld(robot, part_mesh=part_mesh, floor=floor, gravity=False) as world:
+        c = world.client
+        exempt = {world.link_index[n] for n in FLOOR_EXEMPT_LINKS if n in world.link_index}
+        obstacles = [(oid, name) for oid, name in ((world.part_id, "part"), (world.floor_id, "floor"))
+                     if oid is not None]
+        for i in samples:
+            world.set_q(q[i])
+            pb.performCollisionDetection(physicsClientId=c)
+            for oid, name in obstacles:
+                pts = pb.getClosestPoints(world.robot_id, oid, margin_mm * MM, physicsClientId=c)
+                best: dict[int, tuple] = {}
+                for p in pts:
+                    link = p[3]
+                    if name == "floor" and link in exempt:
+                        continue
+                    if link not in best or p[8] < best[link][8]:
+                        best[link] = p
+                for link, p in sorted(best.items()):
+                    contacts.append(Contact(int(i), float(t[i]), world.link_name.get(link, str(link)), name,
+                                            float(p[8]) / MM, np.asarray(p[5]) / MM))
+    return CollisionReport(tuple(contacts), samples, float(margin_mm))

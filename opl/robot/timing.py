@@ -1,0 +1,442 @@
+"""Timing: a JointPath becomes one JointTrajectory sampled at a fixed rate.
+
+Spray strokes run at their constant tool speed (Segment.speed_mm_s): toppra parametrises each stroke's
+joint path with the tool speed as a first-order upper bound (x = s_dot^2 <= 1 with the path parameter
+s = arc length / speed) plus the joint velocity and acceleration limits, so the speed is exactly the
+commanded one wherever the limits allow and lower only where they do not (reported as SpeedShortfall).
+Everything between strokes (turn-arounds, approach, retreat, patch-to-patch moves) is a ruckig
+jerk-limited point-to-point joint move with the gun off; a move joins the strokes at their ends with
+matched velocity and acceleration, and gun-off vias (approach start, retreat end) are visited at rest.
+The program starts and ends at rest (at the robot's home unless told otherwise).
+
+Limits used: TIMING_LIMIT_FRACTION (0.95) of the model's velocity and acceleration limits, and its jerk
+limit, so that the resampled trajectory stays inside the true limits.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import ruckig
+import toppra
+import toppra.algorithm
+import toppra.constraint
+from scipy.spatial.transform import Rotation
+
+from opl.errors import ConfigError, TimingError
+from opl.robot.kinematics import (
+    FLIP_ABOUT_SPRAY,
+    JointPath,
+    SegmentJoints,
+    forward_kinematics,
+    solve_pose,
+)
+from opl.robot.model import TIMING_LIMIT_FRACTION, RobotModel
+
+DEFAULT_SAMPLE_RATE_HZ = 250.0
+# A stroke slower than this fraction of its commanded speed is reported as a shortfall.
+SPEED_TOLERANCE = 0.01
+_RUCKIG_OK = (ruckig.Result.Working, ruckig.Result.Finished)
+
+
+
+@dataclass(frozen=True)
+class SpeedShortfall:
+    """Where a stroke cannot run at its commanded speed within the joint limits.
+
+    start_mm/end_mm: the slowed stretch along the stroke (tcp arc length from its start);
+    length_mm: the stroke's length. limiting: the joint limit that binds most there, e.g. "j4 velocity".
+    """
+
+    segment_index: int
+    patch: int
+    stroke: int
+    start_mm: float
+    end_mm: float
+    length_mm: float
+    min_speed_mm_s: float
+    commanded_mm_s: float
+    limiting: str
+
+    @property
+    def message(self) -> str:
+        pct = 100.0 * (self.min_speed_mm_s / self.commanded_mm_s - 1.0)
+        return (f"stroke {self.stroke} of patch {self.patch}: tool speed drops to {self.min_speed_mm_s:.0f} "
+                f"mm/s ({pct:+.0f}% of {self.commanded_mm_s:.0f} mm/s) over {self.start_mm:.0f}-"
+                f"{self.end_mm:.0f} mm of {self.length_mm:.0f} mm, limited by {self.limiting}")
+
+
+@dataclass(frozen=True)
+class JointTrajectory:
+    """The whole robot program, sampled in time.
+
+    time_s (n,) strictly increasing (a fixed step when produced by `time_joint_path`); q, qd, qdd
+    (n, 6) rad, rad/s, rad/s^2; gun_on (n,) bool; patch (n,) int, -1 where the gun is off;
+    tcp_position_mm (n, 3) and tcp_rotation (n, 3, 3): the tcp pose in the world frame (mm).
+    shortfalls: strokes slowed below their commanded speed. sample_rate_hz: nan if not uniform.
+    """
+
+    time_s: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    gun_on: np.ndarray
+    patch: np.ndarray
+    tcp_position_mm: np.ndarray
+    tcp_rotation: np.ndarray
+    shortfalls: tuple[SpeedShortfall, ...] = ()
+    sample_rate_hz: float = math.nan
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.time_s, dtype=float)
+        n = len(t)
+        shapes = {"q": (n, 6), "qd": (n, 6), "qdd": (n, 6), "tcp_position_mm": (n, 3), "tcp_rotation": (n, 3, 3)}
+        object.__setattr__(self, "time_s", t)
+        for name, shape in shapes.items():
+            a = np.asarray(getattr(self, name), dtype=float)
+            if a.shape != shape:
+                raise ValueError(f"JointTrajectory.{name} has shape {a.shape}, want {shape}")
+            object.__setattr__(self, name, a)
+        g = np.asarray(self.gun_on, dtype=bool)
+        p = np.asarray(self.patch, dtype=int)
+        if g.shape != (n,) or p.shape != (n,):
+            raise ValueError(f"JointTrajectory gun_on/patch shapes {g.shape}, {p.shape}: want ({n},)")
+        object.__setattr__(self, "gun_on", g)
+        object.__setattr__(self, "patch", p)
+
+    def __len__(self) -> int:
+        return len(self.time_s)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.time_s[-1] - self.time_s[0]) if len(self.time_s) else 0.0
+
+    @property
+    def tcp_quaternion_xyzw(self) -> np.ndarray:
+        """(n, 4) tcp orientation quaternions (x, y, z, w), w >= 0."""
+        return canonical_quaternions(self.tcp_rotation)
+
+
+def canonical_quaternions(rotations: np.ndarray) -> np.ndarray:
+    """(n, 4) quaternions (x, y, z, w) with w >= 0 for (n, 3, 3) rotation matrices."""
+    quat = Rotation.from_matrix(np.asarray(rotations, dtype=float).reshape(-1, 3, 3)).as_quat()
+    return np.where(quat[:, 3:4] < 0, -quat, quat)
+
+
+# --------------------------------------------------------------------------------------------------
+# Strokes: toppra with the tool speed as a first-order constraint
+
+
+class ToolSpeedConstraint(toppra.constraint.LinearConstraint):
+    """x = s_dot^2 <= x_max everywhere: with s = arc length / speed, x_max = 1 caps the tool speed."""
+
+    def __init__(self, dof: int, x_max: float = 1.0):
+        super().__init__()
+        self.dof = dof
+        self.x_max = x_max
+
+    def compute_constraint_params(self, path, gridpoints, *args, **kwargs):
+        xbound = np.column_stack([np.zeros(len(gridpoints)), np.full(len(gridpoints), self.x_max)])
+        return None, None, None, None, None, None, xbound
+
+
+@dataclass(frozen=True)
+class _StrokeTiming:
+    """A timed stroke: path parameter s (seconds at nominal speed) at grid points, s_dot there, times."""
+
+    seg: SegmentJoints
+    spline: toppra.SplineInterpolator
+    s: np.ndarray
+    sd: np.ndarray
+    t: np.ndarray
+    sdd: np.ndarray  # (N,) constant within each grid interval
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t[-1])
+
+    def evaluate(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """q, qd, qdd (m, 6) at times t (m,) from the stroke's start."""
+        t = np.clip(np.asarray(t, dtype=float), 0.0, self.t[-1])
+        i = np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, len(self.sdd) - 1)
+        dt = t - self.t[i]
+        u = self.sdd[i]
+        s = np.minimum(self.s[i] + self.sd[i] * dt + 0.5 * u * dt * dt, self.s[-1])
+        sd = self.sd[i] + u * dt
+        d1, d2 = self.spline(s, 1), self.spline(s, 2)
+        return self.spline(s), d1 * sd[:, None], d2 * (sd * sd)[:, None] + d1 * u[:, None]
+
+    def state(self, at_end: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        q, qd, qdd = self.evaluate(np.array([self.t[-1] if at_end else 0.0]))
+        return q[0], qd[0], qdd[0]
+
+
+def _stroke_path(seg: SegmentJoints) -> toppra.SplineInterpolator:
+    """The stroke's joint path as a cubic spline of s = arc length / speed (s), knots at the samples."""
+    arc = seg.arc_mm
+    keep = np.concatenate([[True], np.diff(arc) > 1e-6])
+    s = arc[keep] / seg.speed_mm_s
+    if len(s) < 2:
+        raise TimingError(f"stroke {seg.stroke} of patch {seg.patch}: length {arc[-1]:.3g} mm is too short to time")
+    return toppra.SplineInterpolator(s, seg.q[keep], bc_type="not-a-knot" if len(s) > 3 else "natural")
+
+
+def time_stroke(robot: RobotModel, seg: SegmentJoints, start_moving: bool = True,
+                end_moving: bool = True) -> _StrokeTiming:
+    """Time one stroke at its commanded speed, slower only where the joint limits require it.
+
+    start_moving/end_moving: enter/leave at the commanded speed (else at rest).
+    """
+    path = _stroke_path(seg)
+    s = path.ss_waypoints
+    vlim = robot.velocity_rad_s * TIMING_LIMIT_FRACTION
+    alim = robot.acceleration_rad_s2 * TIMING_LIMIT_FRACTION
+    constraints = [
+        toppra.constraint.JointVelocityConstraint(np.column_stack([-vlim, vlim])),
+        toppra.constraint.JointAccelerationConstraint(np.column_stack([-alim, alim])),
+        ToolSpeedConstraint(6),
+    ]
+    algo = toppra.algorithm.TOPPRA(constraints, path, gridpoints=s, solver_wrapper="seidel",
+                                   parametrizer="ParametrizeConstAccel")
+    x_feasible = algo.compute_feasible_sets()
+    if np.isnan(x_feasible).any():
+        raise TimingError(f"stroke {seg.stroke} of patch {seg.patch}: no feasible speed along the stroke")
+    sd_end = math.sqrt(min(1.0, x_feasible[-1, 1])) if end_moving else 0.0
+    sd = None
+    for _ in range(8):
+        k = algo.compute_controllable_sets(sd_end, sd_end)
+        if not np.isnan(k).any():
+            sd_start = math.sqrt(max(0.0, min(1.0, x_feasible[0, 1], k[0, 1]))) if start_moving else 0.0
+            _, sd, _ = algo.compute_parameterization(sd_start, sd_end)
+            if sd is not None and not np.isnan(sd).any():
+                break
+            sd = None
+        sd_end *= 0.5 if sd_end > 1e-3 else 0.0
+    if sd is None:
+        raise TimingError(f"stroke {seg.stroke} of patch {seg.patch}: toppra found no parametrisation")
+    sd = np.maximum(np.asarray(sd, dtype=float), 0.0)
+    ds = np.diff(s)
+    vsum = sd[:-1] + sd[1:]
+    if np.any(vsum <= 0):
+        raise TimingError(f"stroke {seg.stroke} of patch {seg.patch}: the tool stops inside the stroke")
+    t = np.concatenate([[0.0], np.cumsum(2.0 * ds / vsum)])
+    sdd = (sd[1:] ** 2 - sd[:-1] ** 2) / (2.0 * ds)
+    return _StrokeTiming(seg, path, s, sd, t, sdd)
+
+
+def _shortfalls(robot: RobotModel, st: _StrokeTiming) -> list[SpeedShortfall]:
+    seg = st.seg
+    slow = st.sd < 1.0 - SPEED_TOLERANCE
+    if not slow.any():
+        return []
+    out = []
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], slow.astype(int), [0]])))
+    d1, d2 = st.spline(st.s, 1), st.spline(st.s, 2)
+    sdd_node = np.concatenate([st.sdd, st.sdd[-1:]])
+    vel = np.abs(d1 * st.sd[:, None]) / robot.velocity_rad_s
+    acc = np.abs(d2 * (st.sd ** 2)[:, None] + d1 * sdd_node[:, None]) / robot.acceleration_rad_s2
+    for a, b in zip(edges[::2], edges[1::2]):
+        lo, hi = max(a - 1, 0), min(b, len(st.s) - 1)
+        v_ratio, a_ratio = vel[lo:hi + 1].max(axis=0), acc[lo:hi + 1].max(axis=0)
+        jv, ja = int(np.argmax(v_ratio)), int(np.argmax(a_ratio))
+        limiting = (f"j{jv + 1} velocity" if v_ratio[jv] >= a_ratio[ja] else f"j{ja + 1} acceleration")
+        out.append(SpeedShortfall(
+            segment_index=seg.segment_index, patch=seg.patch, stroke=seg.stroke,
+            start_mm=float(st.s[a] * seg.speed_mm_s), end_mm=float(st.s[b - 1] * seg.speed_mm_s),
+            length_mm=float(st.s[-1] * seg.speed_mm_s), min_speed_mm_s=float(st.sd[a:b].min() * seg.speed_mm_s),
+            commanded_mm_s=seg.speed_mm_s, limiting=limiting))
+    return out
+
+
+# --------------------------------------------------------------------------------------------------
+# Moves: ruckig point-to-point (never with intermediate waypoints: that path calls a remote server)
+
+
+@dataclass(frozen=True)
+class _Move:
+    trajectory: ruckig.Trajectory
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.trajectory.duration)
+
+    def evaluate(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = np.clip(np.asarray(t, dtype=float), 0.0, self.duration_s)
+        q, qd, qdd = (np.empty((len(t), 6)) for _ in range(3))
+        for k, tk in enumerate(t):
+            q[k], qd[k], qdd[k] = self.trajectory.at_time(float(tk))
+        return q, qd, qdd
+
+
+def _ruckig_input(robot: RobotModel, a, b) -> ruckig.InputParameter:
+    inp = ruckig.InputParameter(6)
+    inp.current_position, inp.current_velocity, inp.current_acceleration = (list(map(float, x)) for x in a)
+    inp.target_position, inp.target_velocity, inp.target_acceleration = (list(map(float, x)) for x in b)
+    inp.max_velocity = list(robot.velocity_rad_s * TIMING_LIMIT_FRACTION)
+    inp.max_acceleration = list(robot.acceleration_rad_s2 * TIMING_LIMIT_FRACTION)
+    inp.max_jerk = list(robot.jerk_rad_s3)
+    return inp
+
+
+def ruckig_move(robot: RobotModel, start, target) -> _Move | None:
+    """Jerk-limited move between joint states (q, qd, qdd) (each (6,)); None if ruckig finds none or
+    the move would leave the joint position limits."""
+    traj = ruckig.Trajectory(6)
+    try:
+        result = ruckig.Ruckig(6).calculate(_ruckig_input(robot, start, target), traj)
+    except ruckig.RuckigError:
+        return None
+    if result not in _RUCKIG_OK:
+        return None
+    ext = traj.position_extrema
+    lo = np.array([e.min for e in ext])
+    hi = np.array([e.max for e in ext])
+    if np.any(lo < robot.lower_rad - 1e-9) or np.any(hi > robot.upper_rad + 1e-9):
+        return None
+    return _Move(traj)
+
+
+def _rest(q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    q = np.asarray(q, dtype=float)
+    return q, np.zeros(6), np.zeros(6)
+
+
+def transition_time_s(robot: RobotModel, pose_from, pose_to, q_from=None,
+                      symmetric_footprint: bool = True) -> float:
+    """Duration (s) of a rest-to-rest ruckig joint move between two world tcp poses (4, 4) mm.
+
+    The start configuration is the IK solution nearest `q_from` (default: home), the target the one
+    nearest the start (also trying the gun turned half a turn about its spray axis when
+    `symmetric_footprint`). For the planner's `sequencing_cost = "time"`.
+    """
+    qa = solve_pose(robot, pose_from, q_near=q_from)
+    targets = [np.asarray(pose_to, dtype=float)]
+    if symmetric_footprint:
+        flipped = targets[0].copy()
+        flipped[:3, :3] = flipped[:3, :3] @ FLIP_ABOUT_SPRAY
+        targets.append(flipped)
+    best, error = math.inf, None
+    for target in targets:
+        try:
+            qb = solve_pose(robot, target, q_near=qa)
+        except Exception as exc:  # KinematicsError: try the other orientation
+            error = exc
+            continue
+        move = ruckig_move(robot, _rest(qa), _rest(qb))
+        if move is not None:
+            best = min(best, move.duration_s)
+    if math.isinf(best):
+        if error is not None:
+            raise error
+        raise TimingError("no ruckig move found between the two poses")
+    return best
+
+
+# --------------------------------------------------------------------------------------------------
+# The whole program
+
+
+def _anchors(joint_path: JointPath, q_start, q_end) -> list:
+    """Stroke segments and rest vias (6,) in program order."""
+    items: list = [np.asarray(q_start, dtype=float)]
+    for seg in joint_path.segments:
+        if seg.kind == "stroke":
+            items.append(seg)
+        else:
+            items.extend(np.asarray(q, dtype=float) for q in seg.q)
+    if q_end is not None:
+        items.append(np.asarray(q_end, dtype=float))
+    out: list = []
+    for it in items:  # drop a via equal to the previous via
+        if out and not isinstance(it, SegmentJoints) and not isinstance(out[-1], SegmentJoints):
+            if np.allclose(it, out[-1], atol=1e-9):
+                continue
+        out.append(it)
+    return out
+
+
+def time_joint_path(robot: RobotModel, joint_path: JointPath,
+                    sample_rate_hz: float = DEFAULT_SAMPLE_RATE_HZ, q_start=None,
+                    end_at_home: bool = True) -> JointTrajectory:
+    """Time `joint_path` into one JointTrajectory sampled every 1 / sample_rate_hz seconds.
+
+    The program starts at rest at `q_start` (default: home) and ends at rest at home (or at its last
+    pose when `end_at_home` is False). Strokes keep their commanded tool speed except where a joint
+    limit forbids it (JointTrajectory.shortfalls). Raises TimingError if a piece cannot be timed.
+    """
+    if not (math.isfinite(sample_rate_hz) and sample_rate_hz > 0):
+        raise ConfigError(f"sample_rate_hz = {sample_rate_hz} must be > 0")
+    q_start = robot.home_q_rad if q_start is None else np.asarray(q_start, dtype=float)
+    if not robot.within_limits(q_start)[0]:
+        raise ConfigError(f"q_start = {np.round(q_start, 4).tolist()} rad is outside the joint limits")
+    anchors = _anchors(joint_path, q_start, robot.home_q_rad if end_at_home else None)
+    strokes = [k for k, a in enumerate(anchors) if isinstance(a, SegmentJoints)]
+    # Joins between consecutive anchors: matched (moving) unless a move at speed is impossible.
+    moving = {k: [True, k + 1 < len(anchors)] for k in strokes}
+    timed: dict[int, _StrokeTiming] = {}
+
+    def state(k: int, at_end: bool):
+        a = anchors[k]
+        return timed[k].state(at_end) if isinstance(a, SegmentJoints) else _rest(a)
+
+    for k in strokes:
+        timed[k] = time_stroke(robot, anchors[k], *moving[k])
+    pieces: list = []
+    for attempt in range(2 * len(anchors) + 2):
+        pieces, retry = [], False
+        for k in range(len(anchors)):
+            if k > 0:
+                move = ruckig_move(robot, state(k - 1, True), state(k, False))
+                if move is None:
+                    # Fall back to stopping at the join: re-time the neighbouring strokes to end/start at rest.
+                    changed = False
+                    for kk, side in ((k - 1, 1), (k, 0)):
+                        if kk in moving and moving[kk][side]:
+                            moving[kk][side] = False
+                            timed[kk] = time_stroke(robot, anchors[kk], *moving[kk])
+                            changed = True
+                    if not changed:
+                        raise TimingError(f"no jerk-limited move found between program steps {k - 1} and {k} "
+                                          f"(q {np.round(state(k - 1, True)[0], 3).tolist()} -> "
+                                          f"{np.round(state(k, False)[0], 3).tolist()} rad)")
+                    retry = True
+                    break
+                if move.duration_s > 0:
+                    pieces.append((move, False, -1))
+            if k in timed:
+                seg = anchors[k]
+                pieces.append((timed[k], seg.gun_on, seg.patch if seg.gun_on else -1))
+        if not retry:
+            break
+    shortfalls = tuple(sf for k in strokes for sf in _shortfalls(robot, timed[k]))
+    return _sample(robot, pieces, q_start, sample_rate_hz, shortfalls)
+
+
+def _sample(robot: RobotModel, pieces: list, q_start, rate: float, shortfalls) -> JointTrajectory:
+    durations = np.array([p[0].duration_s for p in pieces])
+    starts = np.concatenate([[0.0], np.cumsum(durations)])
+    total = float(starts[-1])
+    n = int(math.ceil(total * rate - 1e-9)) + 1
+    t = np.arange(n) / rate
+    q, qd, qdd = np.empty((n, 6)), np.zeros((n, 6)), np.zeros((n, 6))
+    gun = np.zeros(n, dtype=bool)
+    patch = np.full(n, -1, dtype=int)
+    if not pieces:
+        q[:] = q_start
+    which = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, max(len(pieces) - 1, 0))
+    for k, (piece, gun_on, pid) in enumerate(pieces):
+        sel = np.flatnonzero((which == k) & (t <= total))
+        if sel.size:
+            q[sel], qd[sel], qdd[sel] = piece.evaluate(t[sel] - starts[k])
+            gun[sel], patch[sel] = gun_on, pid
+    if pieces:
+        tail = t > total  # padding to the fixed step: hold the final state (at rest)
+        if tail.any():
+            q_end, _, _ = pieces[-1][0].evaluate(np.array([pieces[-1][0].duration_s]))
+            q[tail], qd[tail], qdd[tail] = q_end[0], 0.0, 0.0
+    poses = forward_kinematics(robot, q)
+    return JointTrajectory(time_s=t, q=q, qd=qd, qdd=qdd, gun_on=gun, patch=patch,
+                           tcp_position_mm=poses[:, :3, 3], tcp_rotation=poses[:, :3, :3],
+                           shortfalls=shortfalls, sample_rate_hz=rate)
