@@ -1,0 +1,818 @@
+"""Film build-up: the paint film that an executed spray program leaves on a part (MODELS.md sections 2, 4).
+
+Input: a gun model, the part's surface samples (`opl.surface_samples`) and a `SprayRecord` of the gun
+as the simulated arm actually moved it: times (k,) s, apex positions (k, 3) mm, frames (k, 3, 3) (columns:
+footprint long axis x, short axis y, spray direction z) and gun_on (k,) bool. The trigger state is held
+from one record sample to the next: interval [t_i, t_i+1] sprays iff gun_on[i].
+
+Film at sample s: T_s = sum over sprayed time of rate(pose(t), s) dt, with the rate law of
+`opl.deposition.deposition_rate` (flux-conserving transfer from the reference plane to any surface), and
+zero while the segment from the apex to s is blocked by the part.
+
+Time quadrature (`spray_quadrature`). Poses between record samples are interpolated, positions linearly
+and orientations by slerp. Every sprayed interval is cut into sub-steps whose footprint motion
+(|dp| + rotation angle x the footprint's distance from the apex) is at most step = step_fraction x the
+footprint's short semi-axis; consecutive short sub-steps (a dense record, e.g. a 250 Hz simulation log)
+are merged until their motion adds up to the step. Each resulting group is evaluated once, at its
+time-averaged pose (mean position; chordal mean of the frames), with its duration as the weight: a
+one-point rule that is exact for linear variation within the group whatever the speed profile (dwells
+included), so its error is second order in the step. With the default step_fraction 0.1 (4.7 mm for the
+default gun) halving the step changes no sample's film by more than 0.1 % of the peak film on the test
+strokes (`tests/coating`); the 1 % claim is tested.
+
+Culling. Samples are ordered along a Morton curve (inside six normal-direction classes) and grouped in a
+tree: leaves of `LEAF_SIZE` consecutive samples, each node with a bounding sphere and a normal cone. For a
+chunk of poses the tree is walked level by level, all poses at once, dropping (pose, node) pairs whose
+sphere misses the footprint's cone (with a small margin) or whose samples all face away from the apex.
+Surviving leaves give (pose, sample) pairs; these are moved into their pose's gun frame, culled exactly
+(behind the gun, outside the cone, facing away), and the rest are evaluated with one call of
+`deposition_rate` in the gun frame (apex at the origin, identity frame): the law is invariant under rigid
+motion, so this equals the per-pose call. Work is done in batches of at most `max_floats` floats.
+
+Occlusion. A sample on a face whose plane has the whole occluding mesh behind it (a face on the convex
+hull) cannot be occluded (the open segment from a gun in front of the plane lies strictly in front of
+it); this removes all ray casts on flat and convex parts. For the rest, the segment apex -> sample is
+tested with Embree's occlusion query (`embreex`, the engine behind `trimesh.ray.ray_pyembree`) limited to
+the segment's length minus 0.05 mm. Measured on 2 cores (tools/bench_coating.py): Embree occlusion query
+~2.7 M rays/s, trimesh `intersects_first` + own hit distance ~1.6 M rays/s, PyBullet `rayTestBatch`
+~0.5 M rays/s (and capped at 16383 rays a call); so Embree is the default and PyBullet the fallback when
+embreex is missing. Visibility is taken at key poses every `occlusion_step_mm` of tool motion within a
+painted run; a sample visible (or hidden) at both ends of a key interval is taken as visible (hidden)
+throughout, and where the ends disagree (a shadow edge passes) every pose in between is cast exactly.
+The only approximation left is an occluder whose shadow passes a sample entirely between two key poses
+(23 mm of motion by default); the tests compare against casting at every pose.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+from scipy.spatial.transform import Rotation
+
+from .deposition import deposition_rate
+from .errors import ConfigError, GeometryError
+from .gun import EllipticalBetaGun, GunModel, ParabolicGun
+from .surface_samples import SurfaceSamples
+
+#: Sub-step motion bound, as a fraction of the footprint's short semi-axis (gun.half_length_mm).
+STEP_FRACTION = 0.1
+#: Key-pose spacing for occlusion, as a fraction of the footprint's short semi-axis.
+OCCLUSION_STEP_FRACTION = 0.5
+#: Floats held at once by the engine's batches (about 160 MB).
+MAX_FLOATS = 20_000_000
+#: Samples per culling-tree leaf, and children per node.
+LEAF_SIZE = 16
+BRANCHING = 8
+#: Relative margin on the footprint's cone for culling (the rate is exactly zero beyond the cone).
+CONE_MARGIN = 1e-3
+#: A segment counts as blocked only if the hit is more than this far (mm) before the sample.
+RAY_END_MARGIN_MM = 0.05
+#: Relative slack of the convex-hull test for faces that cannot be occluded (x the occluder's size).
+HULL_TOLERANCE = 1e-9
+#: Floats the engine holds per candidate (pose, sample) pair, for the batch sizes.
+_FLOATS_PER_PAIR = 40
+#: Candidate pairs per deposition batch (arrays of this length stay in the CPU cache; measured best).
+_BATCH_PAIRS = 32768
+
+OCCLUSION_BACKENDS = ("auto", "embree", "trimesh", "pybullet")
+
+Progress = Callable[[float], None]
+
+
+# --------------------------------------------------------------------------------------------------
+# input and output values
+
+
+@dataclass(frozen=True)
+class SprayRecord:
+    """The gun as executed: times_s (k,) non-decreasing s; apex_mm (k, 3) nozzle positions; frames (k, 3, 3)
+    rotation matrices (columns x, y, z = long axis, short axis, spray direction); gun_on (k,) bool, held
+    over [t_i, t_i+1]."""
+
+    times_s: np.ndarray
+    apex_mm: np.ndarray
+    frames: np.ndarray
+    gun_on: np.ndarray
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.times_s, dtype=float)
+        p = np.asarray(self.apex_mm, dtype=float)
+        r = np.asarray(self.frames, dtype=float)
+        on = np.asarray(self.gun_on)
+        k = len(t)
+        if t.ndim != 1 or p.shape != (k, 3) or r.shape != (k, 3, 3) or on.shape != (k,):
+            raise GeometryError(
+                f"spray record shapes times {t.shape}, apex {p.shape}, frames {r.shape}, gun_on {on.shape}: "
+                "want (k,), (k, 3), (k, 3, 3), (k,)"
+            )
+        if on.dtype != bool:
+            if not np.isin(on, (0, 1)).all():
+                raise GeometryError("spray record gun_on must be bool (or 0/1)")
+            on = on.astype(bool)
+        for name, value in (("times_s", t), ("apex_mm", p), ("frames", r)):
+            if not np.isfinite(value).all():
+                bad = int(np.argwhere(~np.isfinite(value.reshape(k, -1)).all(axis=1))[0, 0]) if k else 0
+                raise GeometryError(f"spray record {name}[{bad}] is not finite")
+        if k > 1 and (np.diff(t) < 0).any():
+            bad = int(np.argmax(np.diff(t) < 0))
+            raise GeometryError(f"spray record times_s decrease at index {bad + 1}: {t[bad]} -> {t[bad + 1]}")
+        if k:
+            err = np.abs(np.einsum("kji,kjl->kil", r, r) - np.eye(3)).max(axis=(1, 2))
+            det = np.linalg.det(r)
+            bad = np.flatnonzero((err > 1e-6) | (det <= 0))
+            if len(bad):
+                raise GeometryError(
+                    f"spray record frames[{bad[0]}] is not a rotation (|R^T R - I| = {err[bad[0]]:.2e}, "
+                    f"det = {det[bad[0]]:.3f})"
+                )
+        object.__setattr__(self, "times_s", t)
+        object.__setattr__(self, "apex_mm", p)
+        object.__setattr__(self, "frames", r)
+        object.__setattr__(self, "gun_on", on)
+
+    @property
+    def gun_on_time_s(self) -> float:
+        """Total time (s) with the gun on."""
+        if len(self.times_s) < 2:
+            return 0.0
+        return float(np.diff(self.times_s)[self.gun_on[:-1]].sum())
+
+
+@dataclass(frozen=True)
+class SprayQuadrature:
+    """Evaluation poses of the film integral: apex_mm (m, 3), frames (m, 3, 3), weights_s (m,) durations,
+    run (m,) int id of the painted run (a stretch of consecutive gun-on intervals) each pose belongs to,
+    step_mm the motion bound per pose."""
+
+    apex_mm: np.ndarray
+    frames: np.ndarray
+    weights_s: np.ndarray
+    run: np.ndarray
+    step_mm: float
+
+    @property
+    def count(self) -> int:
+        return len(self.weights_s)
+
+
+@dataclass(frozen=True)
+class FilmStatistics:
+    """Area-weighted film statistics over a set of samples (mm, mm^2); within/below/above_fraction are
+    area fractions in, under and over [target - tolerance, target + tolerance] (nan without a target)."""
+
+    area_mm2: float
+    mean_mm: float
+    std_mm: float
+    min_mm: float
+    max_mm: float
+    target_mm: float
+    tolerance_mm: float
+    within_fraction: float
+    below_fraction: float
+    above_fraction: float
+
+
+@dataclass(frozen=True)
+class CoatingMap:
+    """Predicted film: thickness_mm (n,) per sample of `samples`; sprayed_mm3 = flux x gun-on time;
+    deposited_mm3 = sum of film x area; transfer_efficiency = deposited / sprayed (nan if nothing was
+    sprayed), the rest being overspray. gun_on_time_s: the record's spraying time; quadrature_poses and
+    rays_cast: work figures for reports."""
+
+    thickness_mm: np.ndarray
+    samples: SurfaceSamples
+    sprayed_mm3: float
+    deposited_mm3: float
+    transfer_efficiency: float
+    gun_on_time_s: float
+    quadrature_poses: int = 0
+    rays_cast: int = 0
+
+    @property
+    def overspray_mm3(self) -> float:
+        return self.sprayed_mm3 - self.deposited_mm3
+
+    def statistics(
+        self,
+        face_mask: np.ndarray | None = None,
+        *,
+        target_mm: float | None = None,
+        tolerance_mm: float | None = None,
+    ) -> FilmStatistics:
+        """`film_statistics` over the samples of the original faces in face_mask (all if None)."""
+        mask = None if face_mask is None else self.samples.mask_from_source_faces(face_mask)
+        return film_statistics(self.thickness_mm, self.samples.areas_mm2, mask, target_mm, tolerance_mm)
+
+
+def film_statistics(
+    thickness_mm: np.ndarray,
+    areas_mm2: np.ndarray,
+    sample_mask: np.ndarray | None = None,
+    target_mm: float | None = None,
+    tolerance_mm: float | None = None,
+) -> FilmStatistics:
+    """Area-weighted mean, std, min, max of the film (n,) over the masked samples, and the area fractions
+    within, below and above target +- tolerance."""
+    film = np.asarray(thickness_mm, dtype=float)
+    area = np.asarray(areas_mm2, dtype=float)
+    if film.shape != area.shape or film.ndim != 1:
+        raise GeometryError(f"film {film.shape} and areas {area.shape} must be equal (n,) arrays")
+    if sample_mask is not None:
+        sample_mask = np.asarray(sample_mask, dtype=bool)
+        if sample_mask.shape != film.shape:
+            raise GeometryError(f"sample mask has shape {sample_mask.shape}, want {film.shape}")
+        film, area = film[sample_mask], area[sample_mask]
+    total = float(area.sum())
+    if len(film) == 0 or total <= 0:
+        raise GeometryError("film statistics over an empty set of samples (mask selects no area)")
+    mean = float(np.dot(area, film) / total)
+    std = float(math.sqrt(max(np.dot(area, (film - mean) ** 2) / total, 0.0)))
+    nan = float("nan")
+    within = below = above = nan
+    target = nan if target_mm is None else float(target_mm)
+    tol = nan if tolerance_mm is None else float(tolerance_mm)
+    if target_mm is not None:
+        if tolerance_mm is None or not (math.isfinite(tol) and tol >= 0):
+            raise ConfigError(f"tolerance_mm = {tolerance_mm!r} must be a finite number >= 0 with a target")
+        below = float(area[film < target - tol].sum() / total)
+        above = float(area[film > target + tol].sum() / total)
+        within = 1.0 - below - above
+    return FilmStatistics(
+        area_mm2=total,
+        mean_mm=mean,
+        std_mm=std,
+        min_mm=float(film.min()),
+        max_mm=float(film.max()),
+        target_mm=target,
+        tolerance_mm=tol,
+        within_fraction=within,
+        below_fraction=below,
+        above_fraction=above,
+    )
+
+
+# --------------------------------------------------------------------------------------------------
+# time quadrature
+
+
+def _footprint_reach_mm(gun: GunModel) -> float:
+    """Distance (mm) from the apex to the far edge of the footprint: a rotation by theta moves the
+    footprint by at most theta times this."""
+    return math.hypot(gun.standoff_mm, max(gun.half_width_mm, gun.half_length_mm))
+
+
+def spray_quadrature(gun: GunModel, record: SprayRecord, step_fraction: float = STEP_FRACTION) -> SprayQuadrature:
+    """Evaluation poses and weights for the film integral over the record's gun-on time (module doc)."""
+    if not (isinstance(step_fraction, (int, float)) and math.isfinite(step_fraction) and step_fraction > 0):
+        raise ConfigError(f"step_fraction = {step_fraction!r} must be a finite number > 0")
+    step = step_fraction * gun.half_length_mm
+    empty = SprayQuadrature(np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0), np.zeros(0, dtype=int), step)
+    t, p, on = record.times_s, record.apex_mm, record.gun_on
+    if len(t) < 2:
+        return empty
+    dt = np.diff(t)
+    sprayed = np.flatnonzero(on[:-1] & (dt > 0))
+    if len(sprayed) == 0:
+        return empty
+    rot = Rotation.from_matrix(record.frames)
+    rel = (rot[sprayed].inv() * rot[sprayed + 1]).as_rotvec()  # (q, 3) rotation over each interval
+    dp = p[sprayed + 1] - p[sprayed]
+    motion = np.linalg.norm(dp, axis=1) + np.linalg.norm(rel, axis=1) * _footprint_reach_mm(gun)
+    n_sub = np.maximum(1, np.ceil(motion / step * (1.0 - 1e-12))).astype(np.int64)
+
+    # fine elements: n_sub equal sub-steps per interval, each at its midpoint
+    interval = np.repeat(np.arange(len(sprayed)), n_sub)
+    first = np.cumsum(n_sub) - n_sub
+    u = (np.arange(len(interval)) - first[interval] + 0.5) / n_sub[interval]
+    src = sprayed[interval]
+    e_pos = p[src] + u[:, None] * dp[interval]
+    e_rot = (rot[src] * Rotation.from_rotvec(u[:, None] * rel[interval])).as_matrix()
+    e_w = dt[src] / n_sub[interval]
+    e_motion = motion[interval] / n_sub[interval]
+    # painted runs: consecutive sprayed intervals
+    new_run = np.ones(len(sprayed), dtype=bool)
+    new_run[1:] = sprayed[1:] != sprayed[:-1] + 1
+    e_run = (np.cumsum(new_run) - 1)[interval]
+
+    # greedy merge: each group is a maximal stretch of one run whose motion adds up to <= step
+    c_end = np.cumsum(e_motion)
+    c_start = c_end - e_motion
+    run_change = np.flatnonzero(np.diff(e_run)) + 1
+    run_end = np.append(run_change, len(e_run))[np.searchsorted(run_change, np.arange(len(e_run)), side="right")]
+    starts = []
+    i, total = 0, len(e_run)
+    slack = 1e-9 * step
+    while i < total:
+        starts.append(i)
+        j = int(np.searchsorted(c_end, c_start[i] + step + slack, side="right"))
+        i = min(max(j, i + 1), int(run_end[i]))
+    starts = np.asarray(starts, dtype=np.int64)
+
+    w = np.add.reduceat(e_w, starts)
+    apex = np.add.reduceat(e_w[:, None] * e_pos, starts) / w[:, None]
+    mean_rot = np.add.reduceat(e_w[:, None, None] * e_rot, starts) / w[:, None, None]
+    single = np.diff(np.append(starts, total)) == 1
+    frames = np.where(single[:, None, None], e_rot[starts], _nearest_rotation(mean_rot))
+    return SprayQuadrature(apex_mm=apex, frames=frames, weights_s=w, run=e_run[starts], step_mm=step)
+
+
+def _nearest_rotation(m: np.ndarray) -> np.ndarray:
+    """Nearest rotation (Frobenius) to each of (m, 3, 3) matrices: the polar factor."""
+    u, _, vt = np.linalg.svd(m)
+    d = np.sign(np.linalg.det(u @ vt))
+    u[:, :, 2] *= d[:, None]
+    return u @ vt
+
+
+# --------------------------------------------------------------------------------------------------
+# culling tree
+
+
+def _morton_keys(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Sort key: normal class (dominant axis and sign, 6 classes) then a 20-bit-per-axis Morton code."""
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    span = np.where(hi > lo, hi - lo, 1.0)
+    q = np.clip(((points - lo) / span * (2**20 - 1)).astype(np.uint64), 0, 2**20 - 1)
+
+    def spread(v: np.ndarray) -> np.ndarray:
+        v = v & np.uint64(0x1FFFFF)
+        v = (v | (v << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
+        v = (v | (v << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
+        v = (v | (v << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
+        v = (v | (v << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
+        v = (v | (v << np.uint64(2))) & np.uint64(0x1249249249249249)
+        return v
+
+    code = spread(q[:, 0]) | (spread(q[:, 1]) << np.uint64(1)) | (spread(q[:, 2]) << np.uint64(2))
+    axis = np.argmax(np.abs(normals), axis=1)
+    sign = normals[np.arange(len(normals)), axis] < 0
+    normal_class = (2 * axis + sign).astype(np.uint64)
+    return (normal_class << np.uint64(60)) | code
+
+
+@dataclass(frozen=True)
+class _Level:
+    """One level of the culling tree, component-major: centre (3, k) mm, radius (k,) mm, mean unit normal
+    (3, k) (zero where undefined), cos/sin of the widest angle between a member's normal and the mean."""
+
+    center: np.ndarray
+    radius: np.ndarray
+    normal: np.ndarray
+    cos_spread: np.ndarray
+    sin_spread: np.ndarray
+
+
+class _SampleTree:
+    """Samples in Morton order, padded to whole leaves of `leaf_size` (padding repeats the last sample and
+    maps to the dummy id n); levels from the top (at most `branching` nodes) down to the leaves. Children of
+    node i at one level are nodes i*B .. i*B+B-1 at the next. Leaf samples are stored component-major,
+    points (3, leaves, L) and normals (3, leaves, L), so the hot loops run over long contiguous rows."""
+
+    def __init__(self, samples: SurfaceSamples, leaf_size: int, branching: int):
+        n = samples.count
+        order = np.argsort(_morton_keys(samples.points_mm, samples.normals), kind="stable")
+        n_leaves = -(-n // leaf_size)
+        pad = n_leaves * leaf_size - n
+        idx = np.concatenate([order, np.full(pad, order[-1])])
+        self.sample_id = np.concatenate([order, np.full(pad, n)]).reshape(n_leaves, leaf_size)
+        self.points = np.ascontiguousarray(samples.points_mm[idx].T).reshape(3, n_leaves, leaf_size)
+        self.normals = np.ascontiguousarray(samples.normals[idx].T).reshape(3, n_leaves, leaf_size)
+        self.leaf_size = leaf_size
+        self.branching = branching
+        levels = []
+        per_node = leaf_size
+        count = n_leaves
+        while True:
+            levels.append(self._bounds(samples.points_mm[idx], samples.normals[idx], per_node, count))
+            if count <= branching:
+                break
+            per_node *= branching
+            count = -(-count // branching)
+        self.levels = levels[::-1]
+
+    @staticmethod
+    def _bounds(pts: np.ndarray, nrm: np.ndarray, per_node: int, count: int) -> _Level:
+        starts = np.arange(count) * per_node
+        lo = np.minimum.reduceat(pts, starts)
+        hi = np.maximum.reduceat(pts, starts)
+        center = 0.5 * (lo + hi)
+        node = np.minimum(np.arange(len(pts)) // per_node, count - 1)
+        radius = np.sqrt(np.maximum.reduceat(((pts - center[node]) ** 2).sum(axis=1), starts))
+        mean = np.add.reduceat(nrm, starts)
+        norm = np.linalg.norm(mean, axis=1)
+        ok = norm > 1e-9 * per_node
+        mean = np.where(ok[:, None], mean / np.where(ok, norm, 1.0)[:, None], 0.0)
+        cos_spread = np.minimum.reduceat((nrm * mean[node]).sum(axis=1), starts)
+        cos_spread = np.where(ok, np.clip(cos_spread - 1e-9, -1.0, 1.0), -1.0)
+        return _Level(
+            center=np.ascontiguousarray(center.T),
+            radius=radius * (1 + 1e-9) + 1e-9,
+            normal=np.ascontiguousarray(mean.T),
+            cos_spread=cos_spread,
+            sin_spread=np.sqrt(1 - cos_spread**2),
+        )
+
+
+# --------------------------------------------------------------------------------------------------
+# occlusion
+
+
+class EmbreeOccluder:
+    """Segment occlusion against a triangle mesh with Embree's occlusion query (embreex). Coordinates are
+    shifted to the mesh's centre before the float32 conversion."""
+
+    def __init__(self, vertices_mm: np.ndarray, faces: np.ndarray):
+        from embreex import rtcore_scene
+        from embreex.mesh_construction import TriangleMesh
+
+        vertices = np.asarray(vertices_mm, dtype=float)
+        self._origin = 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
+        self._scene = rtcore_scene.EmbreeScene()
+        TriangleMesh(
+            scene=self._scene,
+            vertices=(vertices - self._origin).astype(np.float32),
+            indices=np.asarray(faces).astype(np.int32),
+        )
+
+    def blocked(self, origins_mm: np.ndarray, targets_mm: np.ndarray) -> np.ndarray:
+        """(r,) bool: the segment from each origin to its target (r, 3) hits the mesh more than
+        RAY_END_MARGIN_MM before the target."""
+        o = np.asarray(origins_mm, dtype=float) - self._origin
+        d = np.asarray(targets_mm, dtype=float) - self._origin - o
+        length = np.linalg.norm(d, axis=1)
+        far = length - RAY_END_MARGIN_MM
+        out = np.zeros(len(o), dtype=bool)
+        live = far > 0
+        if live.any():
+            res = self._scene.run(
+                o[live].astype(np.float32),
+                (d[live] / length[live, None]).astype(np.float32),
+                dists=far[live].astype(np.float32),
+                query="OCCLUDED",
+            )
+            out[live] = np.asarray(res) != -1
+        return out
+
+    def close(self) -> None:
+        pass
+
+
+class TrimeshOccluder:
+    """Segment occlusion with trimesh's `intersects_first` (Embree when installed, else trimesh's own
+    triangle test) and the hit distance computed in double precision from the hit triangle's plane."""
+
+    def __init__(self, vertices_mm: np.ndarray, faces: np.ndarray):
+        import trimesh
+
+        self._mesh = trimesh.Trimesh(np.asarray(vertices_mm, dtype=float), np.asarray(faces), process=False)
+        self._v0 = self._mesh.triangles[:, 0]
+        self._n = self._mesh.face_normals
+
+    def blocked(self, origins_mm: np.ndarray, targets_mm: np.ndarray) -> np.ndarray:
+        o = np.asarray(origins_mm, dtype=float)
+        d = np.asarray(targets_mm, dtype=float) - o
+        length = np.linalg.norm(d, axis=1)
+        u = d / np.where(length > 0, length, 1.0)[:, None]
+        tri = self._mesh.ray.intersects_first(o, u)
+        hit = tri >= 0
+        t = np.full(len(o), np.inf)
+        if hit.any():
+            k = tri[hit]
+            den = (u[hit] * self._n[k]).sum(axis=1)
+            num = ((self._v0[k] - o[hit]) * self._n[k]).sum(axis=1)
+            t[hit] = np.where(np.abs(den) > 1e-12, num / np.where(np.abs(den) > 1e-12, den, 1.0), 0.0)
+        return t < length - RAY_END_MARGIN_MM
+
+    def close(self) -> None:
+        pass
+
+
+class BulletOccluder:
+    """Segment occlusion with PyBullet's rayTestBatch on a concave static mesh (in metres, in its own
+    DIRECT client). Batches of at most 16383 rays (larger calls lose results)."""
+
+    BATCH = 16383
+
+    def __init__(self, vertices_mm: np.ndarray, faces: np.ndarray, threads: int = 1):
+        import pybullet
+
+        self._p = pybullet
+        self._threads = threads
+        self._client = pybullet.connect(pybullet.DIRECT)
+        shape = pybullet.createCollisionShape(
+            pybullet.GEOM_MESH,
+            vertices=(np.asarray(vertices_mm, dtype=float) * 1e-3).tolist(),
+            indices=np.asarray(faces, dtype=int).ravel().tolist(),
+            physicsClientId=self._client,
+        )
+        pybullet.createMultiBody(0, shape, physicsClientId=self._client)
+
+    def blocked(self, origins_mm: np.ndarray, targets_mm: np.ndarray) -> np.ndarray:
+        o = np.asarray(origins_mm, dtype=float)
+        d = np.asarray(targets_mm, dtype=float) - o
+        length = np.linalg.norm(d, axis=1)
+        live = length > RAY_END_MARGIN_MM
+        end = o + d * np.where(live, 1.0 - RAY_END_MARGIN_MM / np.where(live, length, 1.0), 0.0)[:, None]
+        out = np.zeros(len(o), dtype=bool)
+        idx = np.flatnonzero(live)
+        for a in range(0, len(idx), self.BATCH):
+            sel = idx[a : a + self.BATCH]
+            res = self._p.rayTestBatch(
+                (o[sel] * 1e-3).tolist(),
+                (end[sel] * 1e-3).tolist(),
+                numThreads=self._threads,
+                physicsClientId=self._client,
+            )
+            out[sel] = np.fromiter((r[0] != -1 for r in res), dtype=bool, count=len(sel))
+        return out
+
+    def close(self) -> None:
+        if self._client is not None:
+            self._p.disconnect(physicsClientId=self._client)
+            self._client = None
+
+
+def make_occluder(vertices_mm: np.ndarray, faces: np.ndarray, backend: str = "auto"):
+    """An occluder over the mesh: backend "embree" (default when embreex imports), "trimesh" or
+    "pybullet" (the fallback)."""
+    if backend not in OCCLUSION_BACKENDS:
+        raise ConfigError(f"occlusion backend {backend!r} not in {OCCLUSION_BACKENDS}")
+    if backend == "auto":
+        try:
+            import embreex  # noqa: F401
+
+            backend = "embree"
+        except ImportError:
+            backend = "pybullet"
+    cls = {"embree": EmbreeOccluder, "trimesh": TrimeshOccluder, "pybullet": BulletOccluder}[backend]
+    return cls(vertices_mm, faces)
+
+
+def unoccludable_faces(
+    vertices_mm: np.ndarray, faces: np.ndarray, occluder_vertices_mm: np.ndarray, chunk: int = 4096
+) -> np.ndarray:
+    """(F,) bool: faces whose plane has every occluder vertex on or behind it (up to HULL_TOLERANCE x the
+    occluder's size). A segment from any point in front of such a face to a point on it meets no occluder."""
+    occ = np.asarray(occluder_vertices_mm, dtype=float)
+    centre = 0.5 * (occ.min(axis=0) + occ.max(axis=0))
+    occ = occ - centre
+    try:
+        hull = occ[ConvexHull(occ).vertices]
+    except (QhullError, ValueError):
+        try:
+            hull = occ[ConvexHull(occ, qhull_options="QJ").vertices]
+        except (QhullError, ValueError):
+            hull = occ
+    size = float(np.linalg.norm(occ.max(axis=0) - occ.min(axis=0)))
+    tri = np.asarray(vertices_mm, dtype=float)[np.asarray(faces)] - centre
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norm = np.linalg.norm(normal, axis=1)
+    ok = norm > 0
+    normal = normal / np.where(ok, norm, 1.0)[:, None]
+    out = np.zeros(len(tri), dtype=bool)
+    step = max(1, chunk * 256 // max(len(hull), 1))
+    for a in range(0, len(tri), step):
+        n = normal[a : a + step]
+        height = hull @ n.T - (tri[a : a + step, 0] * n).sum(axis=1)  # (h, c)
+        out[a : a + step] = height.max(axis=0) <= HULL_TOLERANCE * size + 1e-9
+    return out & ok
+
+
+# --------------------------------------------------------------------------------------------------
+# the engine
+
+
+def _cone_tans(gun: GunModel) -> tuple[float, float, bool]:
+    """tan of the footprint's half-angles along x and y (with margin), and whether the footprint is the
+    ellipse (x / a)^2 + (y / b)^2 < 1 (else only the bounding rectangle is assumed)."""
+    scale = (1.0 + CONE_MARGIN) / gun.standoff_mm
+    elliptic = isinstance(gun, (EllipticalBetaGun, ParabolicGun))
+    return gun.half_width_mm * scale, gun.half_length_mm * scale, elliptic
+
+
+class _Engine:
+    """One run of the film integral; see the module docstring. Arrays are component-major where the hot
+    loops use them: apex (3, m), frame entries (9, m) with f[3 i + j] = frames[:, i, j]."""
+
+    def __init__(self, gun, samples, quad, occluder, unoccludable, occlusion_stride, max_floats):
+        self.gun = gun
+        self.samples = samples
+        self.quad = quad
+        self.tree = _SampleTree(samples, LEAF_SIZE, BRANCHING)
+        self.ta, self.tb, self.elliptic = _cone_tans(gun)
+        self.apex = np.ascontiguousarray(quad.apex_mm.T)
+        self.f = np.ascontiguousarray(quad.frames.reshape(-1, 9).T)
+        self.occluder = occluder
+        needs = np.zeros(samples.count + 1, dtype=bool)  # per sample (+ dummy): needs ray casts
+        if occluder is not None:
+            needs[:-1] = ~unoccludable[samples.source_face]
+        self.needs_ray = needs
+        self.max_pairs = max(self.tree.leaf_size * 4, int(max_floats) // _FLOATS_PER_PAIR)
+        self.batch_pairs = min(self.max_pairs, _BATCH_PAIRS)
+        self.film = np.zeros(samples.count + 1)
+        self.rays = 0
+        # occlusion key poses: every `stride` poses within a run, and each run's last pose
+        m = quad.count
+        run = quad.run
+        first = np.ones(m, dtype=bool)
+        first[1:] = run[1:] != run[:-1]
+        run_start = np.maximum.accumulate(np.where(first, np.arange(m), 0))
+        last = np.ones(m, dtype=bool)
+        last[:-1] = run[1:] != run[:-1]
+        run_last = np.minimum.accumulate(np.where(last, np.arange(m), m)[::-1])[::-1]
+        self.key0 = run_start + ((np.arange(m) - run_start) // occlusion_stride) * occlusion_stride
+        self.key1 = np.minimum(self.key0 + occlusion_stride, run_last)
+
+    def _to_gun(self, pose, x, y, z, offset: bool):
+        """Gun-frame components of world vectors (x, y, z arrays shaped (q, ...)), for poses (q,); with
+        offset, the vectors are points and the apex is subtracted first."""
+        extra = (slice(None),) + (None,) * (x.ndim - 1)
+        if offset:
+            x = x - self.apex[0, pose][extra]
+            y = y - self.apex[1, pose][extra]
+            z = z - self.apex[2, pose][extra]
+        f = self.f[:, pose]
+        out = []
+        for j in range(3):
+            out.append(x * f[j][extra] + y * f[3 + j][extra] + z * f[6 + j][extra])
+        return (x, y, z), out
+
+    def _inside(self, lx, ly, h):
+        ta, tb = self.ta * h, self.tb * h
+        if self.elliptic:
+            return (lx * tb) ** 2 + (ly * ta) ** 2 <= (ta * tb) ** 2
+        return (np.abs(lx) <= ta) & (np.abs(ly) <= tb)
+
+    # ---- culling ------------------------------------------------------------------------------------
+
+    def _node_test(self, level: _Level, pose: np.ndarray, node: np.ndarray) -> np.ndarray:
+        """Conservative: may the (pose, node) pairs hold a sample that gets paint?"""
+        c = level.center[:, node]
+        (dx, dy, dz), (lx, ly, lz) = self._to_gun(pose, c[0], c[1], c[2], offset=True)
+        r = level.radius[node]
+        h = lz + r
+        inside = (h > 0) & self._inside(np.maximum(np.abs(lx) - r, 0.0), np.maximum(np.abs(ly) - r, 0.0), h)
+        # normal cone: every member faces away if angle(mean, apex - c) exceeds spread + 90 deg (margin r)
+        dist = np.sqrt(dx * dx + dy * dy + dz * dz)
+        nrm = level.normal[:, node]
+        cos_phi = -(nrm[0] * dx + nrm[1] * dy + nrm[2] * dz) / np.where(dist > 0, dist, 1.0)
+        sin_phi = np.sqrt(np.clip(1.0 - cos_phi**2, 0.0, None))
+        cs, ss = level.cos_spread[node], level.sin_spread[node]
+        away = (cos_phi < cs) & (dist * (cos_phi * cs + sin_phi * ss) + r < 0)
+        return inside & ~away
+
+    def _leaf_pairs(self, poses: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(pose, leaf) pairs that survive the tree walk, in slices of at most batch_pairs / L pairs; the
+        poses are split in halves while a level would hold more than max_pairs pairs."""
+        b = self.tree.branching
+        limit = max(1, self.max_pairs // self.tree.leaf_size)
+        batch = max(1, self.batch_pairs // self.tree.leaf_size)
+        top = len(self.tree.levels[0].radius)
+        pose = np.repeat(poses, top)
+        node = np.tile(np.arange(top), len(poses))
+        for depth, level in enumerate(self.tree.levels):
+            keep = self._node_test(level, pose, node)
+            pose, node = pose[keep], node[keep]
+            if depth + 1 == len(self.tree.levels):
+                break
+            if len(node) * b > 4 * limit and len(poses) > 1:
+                half = len(poses) // 2
+                return self._leaf_pairs(poses[:half]) + self._leaf_pairs(poses[half:])
+            count = len(self.tree.levels[depth + 1].radius)
+            child = (node[:, None] * b + np.arange(b)).ravel()
+            pose = np.repeat(pose, b)
+            ok = child < count
+            pose, node = pose[ok], child[ok]
+        return [(pose[a : a + batch], node[a : a + batch]) for a in range(0, len(node), batch)]
+
+    # ---- deposition --------------------------------------------------------------------------------
+
+    def _deposit(self, pose: np.ndarray, leaf: np.ndarray) -> None:
+        """Add the film of the (pose, leaf) pairs: exact cull in the gun frame, then one deposition_rate
+        call on the surviving (pose, sample) pairs, each in its own gun frame (apex 0, identity frame)."""
+        tree = self.tree
+        p = tree.points[:, leaf]  # (3, q, L)
+        n = tree.normals[:, leaf]
+        (rx, ry, rz), (lx, ly, lz) = self._to_gun(pose, p[0], p[1], p[2], offset=True)
+        keep = (lz > 0) & self._inside(lx, ly, lz) & (n[0] * rx + n[1] * ry + n[2] * rz < 0)
+        idx = np.flatnonzero(keep)
+        if len(idx) == 0:
+            return
+        _, nl = self._to_gun(pose, n[0], n[1], n[2], offset=False)
+        pts = np.empty((len(idx), 3))
+        nrm = np.empty((len(idx), 3))
+        for i in range(3):
+            pts[:, i] = (lx, ly, lz)[i].ravel()[idx]
+            nrm[:, i] = nl[i].ravel()[idx]
+        pose_k = pose[idx // tree.leaf_size]
+        sid = tree.sample_id[leaf].ravel()[idx]
+        rate = deposition_rate(self.gun, np.zeros(3), np.eye(3), pts, nrm)
+        if self.occluder is not None:
+            ray = np.flatnonzero(self.needs_ray[sid] & (rate > 0))
+            if len(ray):
+                visible = self._visible(pose_k[ray], sid[ray])
+                rate[ray[~visible]] = 0.0
+        self.film += np.bincount(sid, weights=rate * self.quad.weights_s[pose_k], minlength=len(self.film))
+
+    # ---- occlusion ---------------------------------------------------------------------------------
+
+    def _cast(self, pose: np.ndarray, sid: np.ndarray) -> np.ndarray:
+        self.rays += len(pose)
+        return ~self.occluder.blocked(self.quad.apex_mm[pose], self.samples.points_mm[sid])
+
+    def _visible(self, pose: np.ndarray, sid: np.ndarray) -> np.ndarray:
+        """Visibility of (pose, sample) pairs from the key poses around each pose (module docstring)."""
+        n1 = np.int64(self.samples.count + 1)
+        k0, k1 = self.key0[pose], self.key1[pose]
+        codes, inverse = np.unique(np.concatenate([k0 * n1 + sid, k1 * n1 + sid]), return_inverse=True)
+        key_vis = self._cast(codes // n1, codes % n1)
+        v0, v1 = key_vis[inverse[: len(pose)]], key_vis[inverse[len(pose) :]]
+        differ = np.flatnonzero(v0 != v1)
+        if len(differ):
+            v0[differ] = self._cast(pose[differ], sid[differ])
+        return v0
+
+    def run(self, progress: Progress | None, pose_chunk: int) -> None:
+        m = self.quad.count
+        for a in range(0, m, pose_chunk):
+            poses = np.arange(a, min(a + pose_chunk, m))
+            for pose, leaf in self._leaf_pairs(poses):
+                if len(leaf):
+                    self._deposit(pose, leaf)
+            if progress is not None:
+                progress(min(a + pose_chunk, m) / m)
+
+
+def simulate_coating(
+    gun: GunModel,
+    samples: SurfaceSamples,
+    record: SprayRecord,
+    *,
+    occlusion: str | None = "auto",
+    occluder_mesh: tuple[np.ndarray, np.ndarray] | None = None,
+    step_fraction: float = STEP_FRACTION,
+    occlusion_step_mm: float | None = None,
+    max_floats: int = MAX_FLOATS,
+    progress: Progress | None = None,
+) -> CoatingMap:
+    """Film (mm) on every sample after the recorded spraying, and the paint balance.
+
+    occlusion: ray backend ("auto", "embree", "trimesh", "pybullet"), or None to ignore occlusion.
+    occluder_mesh: (vertices (V, 3) mm, faces (F, 3)) of everything that can block paint; default the part
+    itself (the samples' original mesh). step_fraction: sub-step motion / the footprint's short semi-axis.
+    occlusion_step_mm: tool motion between occlusion key poses (default OCCLUSION_STEP_FRACTION x the short
+    semi-axis; 0 casts at every pose). max_floats: bound on the floats held by one batch.
+    progress: called with the fraction done (0..1] after each chunk of poses.
+    """
+    if not isinstance(samples, SurfaceSamples):
+        raise ConfigError(f"samples must be SurfaceSamples, not {type(samples).__name__}")
+    if not isinstance(record, SprayRecord):
+        raise ConfigError(f"record must be a SprayRecord, not {type(record).__name__}")
+    if not (isinstance(max_floats, (int, float)) and max_floats >= 1000):
+        raise ConfigError(f"max_floats = {max_floats!r} must be >= 1000")
+    quad = spray_quadrature(gun, record, step_fraction)
+    if occlusion_step_mm is None:
+        occlusion_step_mm = OCCLUSION_STEP_FRACTION * gun.half_length_mm
+    if not (math.isfinite(occlusion_step_mm) and occlusion_step_mm >= 0):
+        raise ConfigError(f"occlusion_step_mm = {occlusion_step_mm!r} must be a finite number >= 0")
+    stride = max(1, int(occlusion_step_mm // quad.step_mm)) if quad.step_mm > 0 else 1
+
+    occluder = None
+    unoccludable = None
+    if occlusion is not None and quad.count:
+        verts, faces = (
+            (samples.source_vertices_mm, samples.source_faces) if occluder_mesh is None else occluder_mesh
+        )
+        verts = np.asarray(verts, dtype=float)
+        faces = np.asarray(faces)
+        unoccludable = unoccludable_faces(samples.source_vertices_mm, samples.source_faces, verts)
+        if not unoccludable[samples.source_face].all():
+            occluder = make_occluder(verts, faces, occlusion)
+    engine = _Engine(gun, samples, quad, occluder, unoccludable, stride, max_floats)
+    top = len(engine.tree.levels[0].radius)
+    pose_chunk = max(1, min(4096, engine.max_pairs // max(top * BRANCHING, 1)))
+    try:
+        engine.run(progress, pose_chunk)
+    finally:
+        if occluder is not None:
+            occluder.close()
+    if progress is not None and quad.count == 0:
+        progress(1.0)
+
+    film = engine.film[:-1]
+    sprayed = gun.flux_mm3_s() * record.gun_on_time_s
+    deposited = float(np.dot(film, samples.areas_mm2))
+    return CoatingMap(
+        thickness_mm=film,
+        samples=samples,
+        sprayed_mm3=sprayed,
+        deposited_mm3=deposited,
+        transfer_efficiency=deposited / sprayed if sprayed > 0 else float("nan"),
+        gun_on_time_s=record.gun_on_time_s,
+        quadrature_poses=quad.count,
+        rays_cast=engine.rays,
+    )
