@@ -1,0 +1,274 @@
+"""From a scene to an ordered spray tool path: Scene -> Part -> patches -> rasters -> sequence -> ToolPath.
+
+`plan(scene)` runs the stages in order:
+
+1. part: the mesh in world mm with its paint mask (opl.part; read from disk unless a Part is passed in);
+2. segmentation: patches (opl.segmentation; K fixed or "auto");
+3. spacing: stroke spacing w and speed v for the film target (opl.spacing);
+4. rasters: per patch, every candidate raster scored and the best one chosen (opl.raster);
+5. sequence: patch order and direction over the chosen rasters' (start, end) nozzle points
+   (opl.sequencing), from the home point and back; cost = straight-line distance, or a cost injected by
+   the caller (`transition_cost`: a callable cost(exit_point, entry_point) or a matrix as
+   opl.sequencing takes it, e.g. the robot's transition time);
+6. tool path: approach from home, each patch's strokes (gun on) joined by turns (gun off), transitions
+   between patches, retreat to home (opl.toolpath).
+
+Turn, transition, approach and retreat segments are a few waypoints only (start, lifted points, end);
+the robot's timing fills them in. A transition lifts the gun back along its spray axis by approach_mm at
+both ends. An `OplError` raised in a stage is re-raised with the stage named.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from .errors import ConfigError, OplError
+from .part import Part, load_part
+from .raster import Candidate, PatchRaster, RasterOptions, Stroke, plan_patch
+from .scene import Scene
+from .segmentation import Patch, PatchCountChoice, SegmentationParams, choose_patch_count, segment
+from .spacing import SpacingResult, optimise_spacing
+from .toolpath import Segment, ToolPath
+
+
+@dataclass(frozen=True)
+class PatchOrder:
+    """The patch sequence used: order (n,) patch indices; reversed (n,) bool (patch entered at its end);
+    total_cost and transition_costs (home -> first, between patches, last -> home) in the cost's units;
+    method; cost_kind ("distance" or "injected")."""
+
+    order: np.ndarray
+    reversed: np.ndarray
+    total_cost: float
+    transition_costs: tuple[float, ...]
+    method: str
+    cost_kind: str
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Everything the planner decided, with the figures behind each decision.
+
+    patches: the segmentation; patch_count: the "auto" enumeration (None when K was fixed); labels:
+    (n_faces,) patch index per part face (-1: not painted); spacing; rasters: per patch (same index),
+    with every candidate and its scores; order; toolpath; timings_s: wall time per stage.
+    """
+
+    scene: Scene
+    part: Part = field(repr=False)
+    patches: tuple[Patch, ...]
+    patch_count: PatchCountChoice | None
+    labels: np.ndarray = field(repr=False)
+    spacing: SpacingResult
+    rasters: tuple[PatchRaster, ...] = field(repr=False)
+    order: PatchOrder
+    toolpath: ToolPath = field(repr=False)
+    timings_s: dict
+
+    @property
+    def chosen(self) -> tuple[Candidate, ...]:
+        return tuple(r.best for r in self.rasters)
+
+    @property
+    def n_strokes(self) -> int:
+        return len(self.toolpath.strokes)
+
+    def lengths_mm(self) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for s in self.toolpath.segments:
+            out[s.kind] = out.get(s.kind, 0.0) + s.length_mm
+        return out
+
+    def summary(self) -> dict:
+        """Plain figures for reports (JSON-ready)."""
+        lengths = self.lengths_mm()
+        return {
+            "scene": self.scene.name,
+            "gun": getattr(self.scene.gun, "name", "custom"),
+            "standoff_mm": self.scene.standoff_mm,
+            "target_mm": self.scene.coating.target_mm,
+            "tolerance": self.scene.coating.tolerance,
+            "painted_faces": int(self.part.paint_mask.sum()),
+            "painted_area_mm2": self.part.painted_area_mm2,
+            "segmentation": self.scene.planning.segmentation,
+            "patch_count": None if self.patch_count is None else self.patch_count.as_dict(),
+            "patches": [
+                {
+                    "index": p.index,
+                    "faces": len(p.faces),
+                    "area_mm2": p.area_mm2,
+                    "normal": p.normal.tolist(),
+                    "normal_deviation_deg": math.degrees(p.normal_deviation_rad),
+                    "chosen": r.best.summary() | {"g": float(r.scores.g[r.chosen])},
+                    "candidates": r.table(),
+                }
+                for p, r in zip(self.patches, self.rasters)
+            ],
+            "spacing": self.spacing.as_dict(),
+            "sequence": {
+                "order": self.order.order.tolist(),
+                "reversed": self.order.reversed.tolist(),
+                "total_cost": self.order.total_cost,
+                "method": self.order.method,
+                "cost": self.order.cost_kind,
+            },
+            "strokes": self.n_strokes,
+            "length_mm": lengths,
+            "spray_length_mm": lengths.get("stroke", 0.0),
+            "estimated_spray_time_s": sum(r.best.time_s for r in self.rasters),
+            "timings_s": dict(self.timings_s),
+        }
+
+
+# ------------------------------------------------------------------------------------------ helpers
+
+
+@contextmanager
+def _stage(name: str, timings: dict):
+    start = time.perf_counter()
+    try:
+        yield
+    except OplError as exc:
+        raise type(exc)(f"{name}: {exc}") from exc
+    finally:
+        timings[name] = time.perf_counter() - start
+
+
+def segmentation_params(scene: Scene) -> SegmentationParams:
+    p = scene.planning
+    return SegmentationParams(curvature_weight_mm=p.curvature_weight_mm, normal_weight=p.normal_weight,
+                              max_patches=p.max_patches, patch_cost_rad=p.patch_cost_rad)
+
+
+def _sequence(endpoints: np.ndarray, scene: Scene, cost) -> PatchOrder:
+    p = scene.planning
+    kind = "distance" if cost is None else "injected"
+    if p.sequencing_cost == "time" and cost is None:
+        raise ConfigError(
+            f"{scene.source}: [planning] sequencing_cost = \"time\" needs the robot's transition-time model, "
+            f"passed to plan(..., transition_cost=...); use \"distance\" to plan without it"
+        )
+    home = np.asarray(p.home_mm, dtype=float)
+    if len(endpoints) == 1:
+        fwd = np.linalg.norm(endpoints[0, 0] - home) + np.linalg.norm(endpoints[0, 1] - home)
+        return PatchOrder(np.array([0]), np.array([False]), float(fwd) if cost is None else float("nan"),
+                          (), p.sequencing, kind)
+    try:
+        from .sequencing import sequence_patches
+    except ImportError:  # pragma: no cover - opl.sequencing ships with the package
+        return _greedy_order(endpoints, home, p.sequencing, kind)
+    seq = sequence_patches(endpoints, method=p.sequencing, cost=cost, home=home, return_home=True, seed=p.seed)
+    return PatchOrder(np.asarray(seq.order, dtype=int), np.asarray(seq.reversed, dtype=bool),
+                      float(seq.total_cost), tuple(seq.transition_costs), seq.method, kind)
+
+
+def _greedy_order(endpoints: np.ndarray, home: np.ndarray, method: str, kind: str) -> PatchOrder:
+    """Nearest-neighbour fallback (distance only)."""
+    left = list(range(len(endpoints)))
+    cur, order, rev, legs = home, [], [], []
+    while left:
+        d = [(np.linalg.norm(endpoints[i, e] - cur), i, e) for i in left for e in (0, 1)]
+        dist, i, e = min(d)
+        order.append(i)
+        rev.append(bool(e))
+        legs.append(float(dist))
+        cur = endpoints[i, 1 - e]
+        left.remove(i)
+    legs.append(float(np.linalg.norm(home - cur)))
+    return PatchOrder(np.array(order), np.array(rev), float(sum(legs)), tuple(legs), "greedy", kind)
+
+
+def _slerp(ra: np.ndarray, rb: np.ndarray, fractions: np.ndarray) -> np.ndarray:
+    key = Rotation.from_matrix(np.stack([ra, rb]))
+    return Slerp([0.0, 1.0], key)(np.asarray(fractions, dtype=float)).as_matrix()
+
+
+def _move(kind: str, points: list[np.ndarray], ra: np.ndarray, rb: np.ndarray, patch: int = -1) -> Segment:
+    pts = np.vstack(points)
+    seg_len = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    frac = seg_len / seg_len[-1] if seg_len[-1] > 0 else np.linspace(0.0, 1.0, len(pts))
+    return Segment(kind, pts, _slerp(ra, rb, frac), float("nan"), False, patch, -1)
+
+
+def _oriented(c: Candidate, reverse: bool) -> tuple[list[Stroke], list[np.ndarray]]:
+    if not reverse:
+        return list(c.strokes), list(c.connections)
+    return [s.reversed() for s in c.strokes[::-1]], [w[::-1].copy() for w in c.connections[::-1]]
+
+
+def build_toolpath(rasters: tuple[PatchRaster, ...], order: PatchOrder, home_mm, approach_mm: float,
+                   meta: dict | None = None) -> ToolPath:
+    """Approach, strokes, turns, transitions and retreat in the given patch order (module docstring)."""
+    home = np.asarray(home_mm, dtype=float)
+    segs: list[Segment] = []
+    prev: Stroke | None = None
+    for pid, rev in zip(order.order, order.reversed):
+        strokes, conns = _oriented(rasters[int(pid)].best, bool(rev))
+        first = strokes[0]
+        r0 = first.rotations[0]
+        lift0 = first.start_mm - approach_mm * r0[:, 2]
+        if prev is None:
+            segs.append(_move("approach", [home, lift0, first.start_mm], r0, r0))
+        else:
+            r1 = prev.rotations[-1]
+            lift1 = prev.end_mm - approach_mm * r1[:, 2]
+            segs.append(_move("transition", [prev.end_mm, lift1, lift0, first.start_mm], r1, r0))
+        for i, s in enumerate(strokes):
+            segs.append(Segment("stroke", s.positions_mm, s.rotations, s.speed_mm_s, True, int(pid), i))
+            if i < len(conns):
+                segs.append(_move("turn", list(conns[i]), s.rotations[-1], strokes[i + 1].rotations[0], int(pid)))
+        prev = strokes[-1]
+    r1 = prev.rotations[-1]
+    segs.append(_move("retreat", [prev.end_mm, prev.end_mm - approach_mm * r1[:, 2], home], r1, r1))
+    return ToolPath(tuple(segs), dict(meta or {}))
+
+
+# -------------------------------------------------------------------------------------------- plan
+
+
+def plan(scene: Scene, part: Part | None = None, *, transition_cost=None) -> Plan:
+    """Plan the scene's spray tool path (module docstring). part: a Part already built for the scene
+    (default: read the scene's mesh). transition_cost: injected patch-to-patch cost for the sequencing
+    (a callable cost(exit_point, entry_point) or a node matrix); required when sequencing_cost = "time"."""
+    timings: dict[str, float] = {}
+    p = scene.planning
+    with _stage("part", timings):
+        part = load_part(scene) if part is None else part
+    with _stage("segmentation", timings):
+        params = segmentation_params(scene)
+        count = None
+        if p.patches == "auto":
+            count = choose_patch_count(part, p.segmentation, p.seed, params)
+            patches = tuple(count.patches)
+        else:
+            patches = tuple(segment(part, p.segmentation, p.patches, p.seed, params))
+        labels = np.full(part.n_faces, -1, dtype=np.int64)
+        for q in patches:
+            labels[q.faces] = q.index
+    with _stage("spacing", timings):
+        spacing = optimise_spacing(scene.gun, scene.coating.target_mm, p.spacing_method, scene.coating.tolerance,
+                                   p.v_max_mm_s)
+    with _stage("rasters", timings):
+        options = RasterOptions.from_planning(p)
+        rasters = tuple(plan_patch(part, q, labels, scene.gun, spacing, options) for q in patches)
+    with _stage("sequence", timings):
+        endpoints = np.stack([np.stack([r.best.start_mm, r.best.end_mm]) for r in rasters])
+        order = _sequence(endpoints, scene, transition_cost)
+    with _stage("toolpath", timings):
+        meta = {
+            "scene": scene.name,
+            "spacing": spacing.as_dict(),
+            "patches": len(patches),
+            "sequence_cost": order.total_cost,
+            "sequence_cost_kind": order.cost_kind,
+            "standoff_mm": scene.standoff_mm,
+            "target_mm": scene.coating.target_mm,
+        }
+        toolpath = build_toolpath(rasters, order, p.home_mm, p.approach_mm, meta)
+    return Plan(scene, part, patches, count, labels, spacing, rasters, order, toolpath, timings)
