@@ -7,6 +7,8 @@ commanded one wherever the limits allow and lower only where they do not (report
 Everything between strokes (turn-arounds, approach, retreat, patch-to-patch moves) is a ruckig
 jerk-limited point-to-point joint move with the gun off; a move joins the strokes at their ends with
 matched velocity and acceleration, and gun-off vias (approach start, retreat end) are visited at rest.
+Where no move can join two strokes at speed (a turn that would overshoot a joint limit), the join speed
+is halved, down to rest, and the stroke slows towards that end (reported as a shortfall).
 The program starts and ends at rest (at the robot's home unless told otherwise).
 
 Limits used: TIMING_LIMIT_FRACTION (0.95) of the model's velocity and acceleration limits, and its jerk
@@ -183,11 +185,12 @@ def _stroke_path(seg: SegmentJoints) -> toppra.SplineInterpolator:
     return toppra.SplineInterpolator(s, seg.q[keep], bc_type="not-a-knot" if len(s) > 3 else "natural")
 
 
-def time_stroke(robot: RobotModel, seg: SegmentJoints, start_moving: bool = True,
-                end_moving: bool = True) -> _StrokeTiming:
+def time_stroke(robot: RobotModel, seg: SegmentJoints, start_fraction: float = 1.0,
+                end_fraction: float = 1.0) -> _StrokeTiming:
     """Time one stroke at its commanded speed, slower only where the joint limits require it.
 
-    start_moving/end_moving: enter/leave at the commanded speed (else at rest).
+    start_fraction/end_fraction: the largest speed to enter/leave with, as a fraction of the commanded
+    speed (0: from/to rest); the stroke enters and leaves as fast as that and the limits allow.
     """
     path = _stroke_path(seg)
     s = path.ss_waypoints
@@ -203,17 +206,26 @@ def time_stroke(robot: RobotModel, seg: SegmentJoints, start_moving: bool = True
     x_feasible = algo.compute_feasible_sets()
     if np.isnan(x_feasible).any():
         raise TimingError(f"stroke {seg.stroke} of patch {seg.patch}: no feasible speed along the stroke")
-    sd_end = math.sqrt(min(1.0, x_feasible[-1, 1])) if end_moving else 0.0
-    sd = None
-    for _ in range(8):
+    def attempt(sd_end: float):
         k = algo.compute_controllable_sets(sd_end, sd_end)
-        if not np.isnan(k).any():
-            sd_start = math.sqrt(max(0.0, min(1.0, x_feasible[0, 1], k[0, 1]))) if start_moving else 0.0
-            _, sd, _ = algo.compute_parameterization(sd_start, sd_end)
-            if sd is not None and not np.isnan(sd).any():
-                break
-            sd = None
-        sd_end *= 0.5 if sd_end > 1e-3 else 0.0
+        if np.isnan(k).any():
+            return None
+        sd_start = math.sqrt(max(0.0, min(start_fraction ** 2, x_feasible[0, 1], k[0, 1])))
+        _, sd, _ = algo.compute_parameterization(sd_start, sd_end)
+        return None if sd is None or np.isnan(sd).any() else sd
+
+    # The fastest end speed (up to the commanded one) from which the stroke can still be timed.
+    hi = math.sqrt(max(0.0, min(end_fraction ** 2, x_feasible[-1, 1])))
+    sd = attempt(hi)
+    if sd is None:
+        lo, sd = 0.0, attempt(0.0)
+        for _ in range(8):
+            mid = 0.5 * (lo + hi)
+            trial = attempt(mid)
+            if trial is None:
+                hi = mid
+            else:
+                lo, sd = mid, trial
     if sd is None:
         raise TimingError(f"stroke {seg.stroke} of patch {seg.patch}: toppra found no parametrisation")
     sd = np.maximum(np.asarray(sd, dtype=float), 0.0)
@@ -280,9 +292,7 @@ def _ruckig_input(robot: RobotModel, a, b) -> ruckig.InputParameter:
     return inp
 
 
-def ruckig_move(robot: RobotModel, start, target) -> _Move | None:
-    """Jerk-limited move between joint states (q, qd, qdd) (each (6,)); None if ruckig finds none or
-    the move would leave the joint position limits."""
+def _ruckig_once(robot: RobotModel, start, target) -> _Move | None:
     traj = ruckig.Trajectory(6)
     try:
         result = ruckig.Ruckig(6).calculate(_ruckig_input(robot, start, target), traj)
@@ -296,6 +306,24 @@ def ruckig_move(robot: RobotModel, start, target) -> _Move | None:
     if np.any(lo < robot.lower_rad - 1e-9) or np.any(hi > robot.upper_rad + 1e-9):
         return None
     return _Move(traj)
+
+
+def _clip_state(robot: RobotModel, state, zero_acceleration: bool = False):
+    """A joint state with velocity and acceleration just inside the move limits (ruckig is strict)."""
+    q, qd, qdd = (np.asarray(x, dtype=float) for x in state)
+    vmax = robot.velocity_rad_s * TIMING_LIMIT_FRACTION * (1 - 1e-6)
+    amax = robot.acceleration_rad_s2 * TIMING_LIMIT_FRACTION * (1 - 1e-6)
+    qdd = np.zeros(6) if zero_acceleration else np.clip(qdd, -amax, amax)
+    return q, np.clip(qd, -vmax, vmax), qdd
+
+
+def ruckig_move(robot: RobotModel, start, target) -> _Move | None:
+    """Jerk-limited move between joint states (q, qd, qdd) (each (6,)), or None if ruckig finds none or
+    the move would leave the joint position limits. Retries with zero end accelerations."""
+    move = _ruckig_once(robot, _clip_state(robot, start), _clip_state(robot, target))
+    if move is None and (np.any(start[2]) or np.any(target[2])):
+        move = _ruckig_once(robot, _clip_state(robot, start, True), _clip_state(robot, target, True))
+    return move
 
 
 def _rest(q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -373,8 +401,9 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
         raise ConfigError(f"q_start = {np.round(q_start, 4).tolist()} rad is outside the joint limits")
     anchors = _anchors(joint_path, q_start, robot.home_q_rad if end_at_home else None)
     strokes = [k for k, a in enumerate(anchors) if isinstance(a, SegmentJoints)]
-    # Joins between consecutive anchors: matched (moving) unless a move at speed is impossible.
-    moving = {k: [True, k + 1 < len(anchors)] for k in strokes}
+    # Joins between consecutive anchors: at the commanded speed unless no move can join them at it;
+    # then the join speed is halved (down to rest) on the stroke side(s).
+    moving = {k: [1.0, 1.0 if k + 1 < len(anchors) else 0.0] for k in strokes}
     timed: dict[int, _StrokeTiming] = {}
 
     def state(k: int, at_end: bool):
@@ -384,7 +413,7 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
     for k in strokes:
         timed[k] = time_stroke(robot, anchors[k], *moving[k])
     pieces: list = []
-    for attempt in range(2 * len(anchors) + 2):
+    for attempt in range(6 * len(anchors) + 2):
         pieces, retry = [], False
         for k in range(len(anchors)):
             if k > 0:
@@ -393,8 +422,8 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
                     # Fall back to stopping at the join: re-time the neighbouring strokes to end/start at rest.
                     changed = False
                     for kk, side in ((k - 1, 1), (k, 0)):
-                        if kk in moving and moving[kk][side]:
-                            moving[kk][side] = False
+                        if kk in moving and moving[kk][side] > 0.0:
+                            moving[kk][side] = 0.5 * moving[kk][side] if moving[kk][side] > 0.1 else 0.0
                             timed[kk] = time_stroke(robot, anchors[kk], *moving[kk])
                             changed = True
                     if not changed:

@@ -1,0 +1,68 @@
+"""Clearance to the part (static concave mesh) and the floor, reported per sample and link."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from opl.errors import ConfigError, GeometryError
+from opl.robot.collision import check_collisions
+from opl.robot.kinematics import forward_kinematics
+
+
+def _slab(front_x_mm, centre_yz=(0.0, 1200.0), size_yz=(1400.0, 1000.0), thickness_mm=20.0):
+    box = trimesh.creation.box(extents=(thickness_mm, *size_yz))
+    box.apply_translation((front_x_mm + thickness_mm / 2, *centre_yz))
+    return box
+
+
+def test_panel_at_standoff_is_clear(robot, panel_trajectory):
+    tr = panel_trajectory
+    part = _slab(1100.0 + 200.0)  # the painted surface 200 mm ahead of the nozzle
+    report = check_collisions(robot, tr.time_s, tr.q, part_mesh=part, floor=True, stride=5)
+    assert report.ok, report.summary()
+    assert report.checked_samples[-1] == len(tr) - 1
+    assert report.min_distance_mm == float("inf")
+
+
+def test_part_touching_the_nozzle_is_reported_with_link_and_distance(robot, panel_trajectory):
+    tr = panel_trajectory
+    part = _slab(1100.0 + 4.0)  # the surface 4 mm ahead of the nozzle tip during the strokes
+    report = check_collisions(robot, tr.time_s, tr.q, part_mesh=part, floor=False, margin_mm=10.0, stride=5)
+    assert not report.ok
+    links = {c.link for c in report.contacts}
+    assert "gun_head" in links
+    hits = [c for c in report.contacts if c.link == "gun_head"]
+    assert all(c.obstacle == "part" and c.distance_mm < 10.0 for c in hits)
+    # Every checked painting sample has the nozzle within the margin; the closest point is near it.
+    painting = {int(i) for i in report.checked_samples if tr.gun_on[i]}
+    assert painting <= {c.sample for c in hits}
+    c = min(hits, key=lambda c: c.distance_mm)
+    assert np.linalg.norm(c.point_mm - tr.tcp_position_mm[c.sample]) < 40.0
+    assert c.time_s == tr.time_s[c.sample]
+    assert "gun_head" in report.summary()[0] or any("gun_head" in s for s in report.summary())
+    assert "within the part" in c.message or "penetrates the part" in c.message
+
+
+def test_floor_contact_below_the_gun(robot, rng, random_q):
+    q = random_q(robot, rng, 400)
+    z = forward_kinematics(robot, q)[:, 2, 3]
+    low = q[z < -100.0][:3]  # nozzle well below the floor
+    high = q[z > 900.0][:3]
+    assert len(low) and len(high)
+    report = check_collisions(robot, np.arange(len(low), dtype=float), low, floor=True)
+    assert set(report.samples.tolist()) == set(range(len(low)))
+    assert all(c.obstacle == "floor" for c in report.contacts)
+    assert any(c.distance_mm < 0 for c in report.contacts)
+    assert "base_link" not in {c.link for c in report.contacts}  # the base stands on the floor
+    up = check_collisions(robot, np.arange(len(high), dtype=float), high, floor=True)
+    assert all(c.link not in ("gun_head", "gun_body", "tcp") for c in up.contacts)
+
+
+def test_bad_inputs(robot):
+    with pytest.raises(ConfigError, match="margin_mm"):
+        check_collisions(robot, [0.0], np.zeros((1, 6)), margin_mm=0.0)
+    with pytest.raises(ConfigError, match=r"\(n, 6\)"):
+        check_collisions(robot, [0.0], np.zeros((1, 5)))
+    bad = trimesh.Trimesh(vertices=np.zeros((0, 3)), faces=np.zeros((0, 3), dtype=int), process=False)
+    with pytest.raises(GeometryError, match="part mesh"):
+        check_collisions(robot, [0.0], np.zeros((1, 6)), part_mesh=bad)
