@@ -106,25 +106,27 @@ def read_trajectory_csv(path: str | os.PathLike, robot: RobotModel, pose_toleran
                 continue
             if len(row) != len(header):
                 raise ConfigError(f"{path}: line {line}: {len(row)} fields, the header has {len(header)}")
-            rows.append((line, [_number(path, line, c, row[where[c]].strip()) for c in COLUMNS]))
+            texts = [row[where[c]].strip() for c in COLUMNS]
+            rows.append((line, [_number(path, line, c, x) for c, x in zip(COLUMNS, texts)], texts))
     if not rows:
         raise ConfigError(f"{path}: no data rows after the header")
     lines = np.array([r[0] for r in rows])
     data = np.array([r[1] for r in rows])
+    text = {c: [r[2][i] for r in rows] for i, c in enumerate(COLUMNS)}  # as written, for messages
     col = {c: data[:, i] for i, c in enumerate(COLUMNS)}
     t = col["time_s"]
     bad = np.flatnonzero(np.diff(t) <= 0)
     if bad.size:
         i = bad[0] + 1
-        raise ConfigError(f"{path}: line {lines[i]}, column time_s: {t[i]!r} is not after the previous row's "
-                          f"{t[i - 1]!r}")
+        raise ConfigError(f"{path}: line {lines[i]}, column time_s: {text['time_s'][i]} is not after the previous "
+                          f"row's {text['time_s'][i - 1]}")
     q = np.column_stack([col[c] for c in JOINT_COLUMNS])
     for j, c in enumerate(JOINT_COLUMNS):
         lo, hi = robot.lower_rad[j], robot.upper_rad[j]
         out = np.flatnonzero((q[:, j] < lo - 1e-9) | (q[:, j] > hi + 1e-9))
         if out.size:
             i = out[0]
-            raise ConfigError(f"{path}: line {lines[i]}, column {c}: {q[i, j]!r} rad ({math.degrees(q[i, j]):.1f} "
+            raise ConfigError(f"{path}: line {lines[i]}, column {c}: {text[c][i]} rad ({math.degrees(q[i, j]):.1f} "
                               f"deg) is beyond the {robot.joint_names[j]} limits [{math.degrees(lo):.1f}, "
                               f"{math.degrees(hi):.1f}] deg")
     for name, ok in (("gun_on", np.isin(col["gun_on"], (0.0, 1.0))),
@@ -132,7 +134,7 @@ def read_trajectory_csv(path: str | os.PathLike, robot: RobotModel, pose_toleran
         if not ok.all():
             i = np.flatnonzero(~ok)[0]
             want = "0 or 1" if name == "gun_on" else "an integer >= -1"
-            raise ConfigError(f"{path}: line {lines[i]}, column {name}: {col[name][i]!r} must be {want}")
+            raise ConfigError(f"{path}: line {lines[i]}, column {name}: {text[name][i]} must be {want}")
     quat = np.column_stack([col[c] for c in QUATERNION_COLUMNS])
     norm = np.linalg.norm(quat, axis=1)
     bad = np.flatnonzero(np.abs(norm - 1.0) > 1e-6)
