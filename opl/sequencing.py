@@ -61,17 +61,18 @@ class ColonyParams:
     q: deposit scale Q of the global update tau = (1 - rho) tau + rho Q / C_bs (paper: 10).
     q0: pseudo-random proportional rule: with probability q0 an ant takes the best-scoring move
         (argmax tau^alpha eta^beta), otherwise it samples moves in proportion to the score. Not given by
-        the paper; the ACS standard is 0.9, but with local search on every ant 0.5 measured better
-        (tools/bench_sequencing.py, 8-12 patches: q0 = 0.5 optimal on 60/60 instances, q0 = 0.9 left
-        one at 8 % above the optimum: too little exploration for 360 tours).
+        the paper; the ACS standard is 0.9, but with local search on every ant 0.5 measured better:
+        tools/bench_sequencing.py, 60 instances of 8-12 patches, q0 = 0.5 within 1 % of the optimum on
+        all (max 0.7 %), q0 = 0.9 on 90 % (max 9.9 %): too little exploration for 360 tours.
     xi: weight of tau0 in the local update tau = (1 - rho) tau + xi tau0, applied to each edge an ant
         takes. Not given by the paper; xi = rho (the default, 0.2) makes tau0 the update's fixed point,
         i.e. the classical ACS local rule with rate rho, so used edges fade back toward tau0 and the ants
         of one iteration diversify.
     local_search: "all" (default) polishes every ant's tour with 2-opt/or-opt before the global update
-        (ACS with local search, as Dorigo & Gambardella's ACS-3opt), "best" only the iteration's best,
-        "none" the paper's plain colony. Measured on 8-12 patches: plain colony 7 % mean gap (12 % even
-        after a final polish on some instances), "best" 1.3 %, "all" 0 %, at about 0.4 ms per polish.
+        (ACS with local search, as in Dorigo & Gambardella's ACS-3opt), "best" only the iteration's
+        best, "none" the paper's plain colony. Same bench, mean / max gap to the optimum: "none" 5.2 % /
+        25 % (2.1 % / 17 % after the final polish), "best" 1.3 % / 15 %, "all" 0.03 % / 0.7 %. "all"
+        costs about 0.15-0.25 s for 8-12 patches, 1.4 s for 50, 3.5 s for 100; use "best" for speed.
     tau0 = 1 / (n_patches * C_nn), C_nn the greedy nearest-neighbour tour's cost.
     """
 
@@ -101,10 +102,12 @@ class ColonyParams:
                 raise ConfigError(f"colony {name} = {v!r} must be a finite number {bounds}")
 
 
-COLONY_PRESETS = {"gasparetto2010": ColonyParams()}
+# "paper": the seed paper's plain colony (its parameters, no local search; q0 and xi are ours).
+# "default": the same parameters with local search on every ant (what sequence_patches uses).
+COLONY_PRESETS = {"paper": ColonyParams(local_search="none"), "default": ColonyParams()}
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Sequence:
     """An order and direction for every patch.
 
@@ -115,6 +118,7 @@ class Sequence:
     "greedy". history: (iterations,) best-so-far colony cost after each iteration (after the ants' local
     search; empty for other methods). unpolished_cost: the method's cost before the final 2-opt/or-opt
     polish (= total_cost if not polished, or if the colony's own local search left nothing to gain).
+    Arrays are read-only; equality is identity (compare fields).
     """
 
     order: np.ndarray
@@ -124,6 +128,12 @@ class Sequence:
     method: str
     history: np.ndarray = field(default_factory=lambda: np.zeros(0))
     unpolished_cost: float = float("nan")
+
+    def __post_init__(self) -> None:
+        for name, dtype in (("order", int), ("reversed", bool), ("history", float)):
+            a = np.array(getattr(self, name), dtype=dtype)
+            a.flags.writeable = False
+            object.__setattr__(self, name, a)
 
     @property
     def nodes(self) -> np.ndarray:
@@ -195,6 +205,8 @@ def _full_matrix(c: np.ndarray, n: int, has_home: bool, return_home: bool) -> np
     """(2n + 1, 2n + 1) matrix with the depot as node 2n (zero legs where there is no home leg)."""
     full = np.zeros((2 * n + 1, 2 * n + 1))
     full[: 2 * n, : 2 * n] = c[: 2 * n, : 2 * n]
+    i = np.arange(2 * n)
+    full[i, i] = full[i, i ^ 1] = 0.0  # unused (a patch to itself), may hold anything in the user's matrix
     if has_home:
         full[2 * n, : 2 * n] = c[2 * n, : 2 * n]
         if return_home:

@@ -153,7 +153,7 @@ def test_colony_beats_or_ties_greedy_and_history_is_monotone():
 def test_plain_colony_runs_without_local_search():
     rng = np.random.default_rng(8)
     p = random_patches(rng, 10)
-    plain = ColonyParams(local_search="none")
+    plain = seq.COLONY_PRESETS["paper"]
     s = sequence_patches(p, "aco", colony=plain, polish=False)
     assert s.total_cost == pytest.approx(s.unpolished_cost)
     assert s.total_cost == pytest.approx(s.history[-1])
@@ -192,6 +192,20 @@ def test_asymmetric_matrix_hidden_chain_is_found():
         assert np.array_equal(s.order, perm) and np.array_equal(s.reversed, flips)
     rev_path = sequence_patches(p, "exact", cost=c.T)
     assert np.array_equal(rev_path.order, perm[::-1]) and np.array_equal(rev_path.reversed, ~flips[::-1])
+
+
+def test_unused_matrix_entries_are_ignored():
+    """The diagonal and the pairs inside one patch are never legs: NaN or huge values there change nothing."""
+    rng = np.random.default_rng(14)
+    p = random_patches(rng, 9)
+    c = cost_matrix(p)
+    dirty = c.copy()
+    i = np.arange(len(c))
+    dirty[i, i] = np.nan
+    dirty[i, i ^ 1] = 1e300
+    for method in ("exact", "aco", "greedy"):
+        a, b = sequence_patches(p, method, cost=c), sequence_patches(p, method, cost=dirty)
+        assert a.total_cost == b.total_cost and np.array_equal(a.order, b.order)
 
 
 def test_callable_cost_equals_its_matrix():
@@ -259,6 +273,8 @@ def test_sequence_is_frozen_and_nodes_follow_the_directions():
     s = sequence_patches(random_patches(np.random.default_rng(12), 5), "exact")
     with pytest.raises(dataclasses.FrozenInstanceError):
         s.total_cost = 0.0
+    with pytest.raises(ValueError):
+        s.order[0] = 3
     assert np.array_equal(s.nodes[:, 0], 2 * s.order + s.reversed)
     assert np.array_equal(s.nodes[:, 1] ^ 1, s.nodes[:, 0])
     assert s.history.shape == (0,) and s.converged_at == -1
@@ -309,5 +325,6 @@ def test_bad_colony_params(field, value):
 
 
 def test_presets_hold_the_papers_parameters():
-    p = seq.COLONY_PRESETS["gasparetto2010"]
-    assert (p.ants, p.iterations, p.alpha, p.beta, p.evaporation, p.q) == (12, 30, 1.0, 5.0, 0.2, 10.0)
+    for p in (seq.COLONY_PRESETS["paper"], seq.COLONY_PRESETS["default"], ColonyParams()):
+        assert (p.ants, p.iterations, p.alpha, p.beta, p.evaporation, p.q) == (12, 30, 1.0, 5.0, 0.2, 10.0)
+    assert seq.COLONY_PRESETS["paper"].local_search == "none"
