@@ -66,3 +66,21 @@ def test_bad_inputs(robot):
     bad = trimesh.Trimesh(vertices=np.zeros((0, 3)), faces=np.zeros((0, 3), dtype=int), process=False)
     with pytest.raises(GeometryError, match="part mesh"):
         check_collisions(robot, [0.0], np.zeros((1, 6)), part_mesh=bad)
+
+
+def test_part_is_concave_not_its_convex_hull(robot):
+    # Two slabs with a gap; the nozzle sits in the gap. Their convex hull would swallow the gun.
+    from opl.robot.kinematics import solve_pose
+
+    a = trimesh.creation.box(extents=(200.0, 400.0, 600.0))
+    a.apply_translation((1100.0, -450.0, 1200.0))
+    b = a.copy()
+    b.apply_translation((0.0, 900.0, 0.0))
+    part = trimesh.util.concatenate([a, b])
+    pose = np.eye(4)
+    pose[:3, :3] = np.column_stack([[0, 0, -1], [0, 1, 0], [1, 0, 0]])
+    pose[:3, 3] = (1100.0, 0.0, 1200.0)
+    q = solve_pose(robot, pose)[None]
+    assert check_collisions(robot, [0.0], q, part_mesh=part, floor=False).ok
+    hull = check_collisions(robot, [0.0], q, part_mesh=part.convex_hull, floor=False)
+    assert not hull.ok and {c.link for c in hull.contacts} <= {"gun_body", "gun_head", "link_6", "link_5", "tcp"}
