@@ -431,16 +431,33 @@ def vertical_strategy(study: CornerStudy, edge_offset_mm: float | None = None) -
 
 
 def bisector_strategy(study: CornerStudy, edge_offset_mm: float | None = None) -> StrategyResult:
-    """Constant tilt on the bisector: one edge stroke with the gun along the bisector at H0 and the raster
-    speed, plus the vertical rasters at e + k w on both faces; e is tuned in [0, w] unless given."""
-    edge = study.edge_stroke()
-    edge_film = study.film([edge])
+    """Constant tilt on the bisector: one edge stroke with the gun along the bisector at the raster speed,
+    plus the vertical rasters at e + k w on both faces. The edge offset e (in [0, w]) and the edge stroke's
+    standoff (in the study's bounds) are tuned to the least squared deviation (a scan, then Nelder-Mead);
+    with edge_offset_mm given, only the standoff is tuned."""
+    from scipy.optimize import minimize
 
-    def objective(e: float) -> float:
-        return float(study.deviation(edge_film + _symmetric_film(study, study.raster(e, 1))))
+    lo, hi = study.standoff_bounds_mm
+    w = study.spacing_mm
 
-    e = _scan_offset(objective, study.spacing_mm) if edge_offset_mm is None else float(edge_offset_mm)
-    return _result(study, "bisector", [edge] + study.raster(e, 1), {"edge_offset_mm": e})
+    def objective(e: float, h: float) -> float:
+        edge = study.edge_stroke(standoff_mm=h)
+        return float(study.deviation(study.film([edge]) + _symmetric_film(study, study.raster(e, 1))))
+
+    hs = np.linspace(lo, hi, 11)
+    if edge_offset_mm is None:
+        es = np.arange(0.0, w + 0.5, 2.0)
+        grid = np.array([[objective(e, h) for h in hs] for e in es])
+        i, j = np.unravel_index(int(np.argmin(grid)), grid.shape)
+        start = np.array([es[i], hs[j]])
+    else:
+        start = np.array([float(edge_offset_mm), hs[int(np.argmin([objective(edge_offset_mm, h) for h in hs]))]])
+    bounds = [(0.0, w) if edge_offset_mm is None else (start[0], start[0]), (lo, hi)]
+    res = minimize(lambda p: objective(*p), start, method="Nelder-Mead", bounds=bounds,
+                   options={"xatol": 1e-3, "fatol": 1e-12})
+    e, h = (res.x if res.fun < objective(*start) else start)
+    strokes = [study.edge_stroke(standoff_mm=float(h))] + study.raster(float(e), 1)
+    return _result(study, "bisector", strokes, {"edge_offset_mm": float(e), "edge_standoff_mm": float(h)})
 
 
 def _corner_count(study: CornerStudy) -> int:
@@ -554,3 +571,125 @@ def run_strategies(study: CornerStudy, seed: int = 0, method: str = "pso") -> li
         variable_tilt_strategy(study, method=method, seed=seed),
         variable_tilt_strategy(study, optimise_profiles=True, method=method, seed=seed),
     ]
+
+
+# ----------------------------------------------------------------------------------------------------
+# For the planner: the variable-tilt stroke set of a real edge
+
+
+@dataclass(frozen=True)
+class EdgeStrokeSet:
+    """Variable-tilt strokes for one external edge, in the world frame.
+
+    segments: one `opl.toolpath.Segment` (kind "stroke", gun on) per stroke: nozzle positions (n, 3) along
+    the edge and gun frames (n, 3, 3), moving along each frame's y axis; strokes: the same strokes in the
+    cross-section frame (face 1, face 2 or EDGE, offset, tilt, standoff, speed), in segment order;
+    raster_start_mm: the distance from the edge at which each face's ordinary vertical raster (spacing
+    spacing_mm) should take over; dihedral_rad; section_frame (3, 3): world directions of the cross-section
+    axes (columns x: face 1 to face 2, y: along the edge, z: outward bisector); origin_mm: the edge start.
+    """
+
+    segments: tuple[Segment, ...]
+    strokes: tuple[CornerStroke, ...]
+    raster_start_mm: float
+    spacing_mm: float
+    dihedral_rad: float
+    section_frame: np.ndarray
+    origin_mm: np.ndarray
+
+
+def _unit(v, name: str) -> np.ndarray:
+    v = np.asarray(v, dtype=float).reshape(-1)
+    n = float(np.linalg.norm(v)) if v.shape == (3,) else 0.0
+    if not (v.shape == (3,) and np.all(np.isfinite(v)) and n > 1e-12):
+        raise GeometryError(f"{name} = {v.tolist()} must be a finite non-zero 3-vector")
+    return v / n
+
+
+def section_frame(normal_1, normal_2, edge_direction) -> tuple[np.ndarray, float]:
+    """(R (3, 3), dihedral_rad) for an external corner with outward face normals n1, n2 along an edge:
+    R's columns are the cross-section axes in the world (x from face 1 towards face 2, y along the edge,
+    z the outward bisector), so world = origin + R @ section. The dihedral is pi minus the angle between
+    the normals; the faces are taken on the sides that make the corner external."""
+    n1, n2 = _unit(normal_1, "normal_1"), _unit(normal_2, "normal_2")
+    d = _unit(edge_direction, "edge direction")
+    if abs(n1 @ d) > 1e-6 or abs(n2 @ d) > 1e-6:
+        raise GeometryError(f"face normals {n1.round(4).tolist()} and {n2.round(4).tolist()} must be normal "
+                            f"to the edge direction {d.round(4).tolist()}")
+    dihedral = math.pi - math.acos(float(np.clip(n1 @ n2, -1.0, 1.0)))
+    lo, hi = DIHEDRAL_RANGE_DEG
+    if not (lo - 1e-9 <= math.degrees(dihedral) <= hi + 1e-9):
+        raise GeometryError(f"edge dihedral angle {math.degrees(dihedral):.1f} deg is outside [{lo:g}, {hi:g}]")
+    z = _unit(n1 + n2, "bisector")
+    x = _unit(n2 - n1, "cross direction")
+    y = np.cross(z, x)
+    return np.column_stack([x, y, z]), dihedral
+
+
+def edge_strokes(
+    edge_start_mm,
+    edge_end_mm,
+    normal_1,
+    normal_2,
+    gun: GunModel,
+    standoff_mm: float,
+    target_mm: float = 0.1,
+    spacing_mm: float | None = None,
+    speed_mm_s: float | None = None,
+    step_mm: float = 10.0,
+    optimise: bool = False,
+    seed: int = 0,
+) -> EdgeStrokeSet:
+    """The variable-tilt stroke set for an external edge.
+
+    edge_start_mm, edge_end_mm: (3,) the edge's ends; normal_1, normal_2: outward normals of the two faces;
+    gun, standoff_mm: the gun and its nominal standoff; target_mm: film target; spacing_mm, speed_mm_s:
+    the faces' raster (default: `opl.spacing.periodic_spacing` at +-2 %); step_mm: pose spacing along each
+    stroke. Without `optimise` the strokes are the paper's layout at the nominal standoff and raster speed
+    (edge stroke on the bisector, face strokes at k w tilted by the zones' profile); with it the offsets,
+    standoffs, tilt profile and speeds come from `variable_tilt_strategy(..., optimise_profiles=True)` for
+    this dihedral. Raises GeometryError for a degenerate edge or a dihedral outside [60, 150] deg.
+    """
+    a = np.asarray(edge_start_mm, dtype=float).reshape(-1)
+    b = np.asarray(edge_end_mm, dtype=float).reshape(-1)
+    if a.shape != (3,) or b.shape != (3,) or not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        raise GeometryError(f"edge ends {a.tolist()}, {b.tolist()} must be finite 3-vectors")
+    length = float(np.linalg.norm(b - a))
+    if length < 1e-6:
+        raise GeometryError(f"edge from {a.tolist()} to {b.tolist()} has zero length")
+    if not (math.isfinite(step_mm) and step_mm > 0):
+        raise ConfigError(f"step_mm = {step_mm!r} must be > 0")
+    rot, dihedral = section_frame(normal_1, normal_2, b - a)
+    if spacing_mm is None or speed_mm_s is None:
+        r = periodic_spacing(gun, target_mm, tolerance=0.02)
+        spacing_mm = r.w_mm if spacing_mm is None else spacing_mm
+        speed_mm_s = r.v_mm_s if speed_mm_s is None else speed_mm_s
+    study = CornerStudy(gun=gun, corner=ExternalCorner(dihedral), target_mm=target_mm, spacing_mm=spacing_mm,
+                        speed_mm_s=speed_mm_s, standoff_mm=standoff_mm,
+                        speed_bounds_mm_s=(speed_mm_s / 3.0, 3.0 * speed_mm_s))
+    problem = _TiltProblem(study, free_zones=optimise, free_speed=optimise)
+    if optimise:
+        res = variable_tilt_strategy(study, optimise_profiles=True, seed=seed)
+        face1 = [s for s in res.strokes if s.face in (EDGE, 1) and s.offset_mm < res.parameters["offsets_mm"][-1] + 1e-6]
+        first = res.parameters["first_offset_mm"]
+    else:
+        first = spacing_mm
+        p = np.r_[first, np.full(problem.m + 1, standoff_mm)]
+        face1, _ = problem.strokes(p)
+    strokes = _both_faces(face1)
+    raster_start = first + problem.m * spacing_mm
+    # positions along the edge, moving along +y of each gun frame
+    y_world = rot[:, 1]
+    forward = (b - a) @ y_world >= 0
+    s_along = np.linspace(0.0, length, max(int(math.ceil(length / step_mm)) + 1, 2))
+    start = a if forward else b
+    segments = []
+    for i, st in enumerate(strokes):
+        apex, frame = st.pose(study.corner)
+        world_frame = rot @ frame
+        apex_world = start + rot @ np.array([apex[0], 0.0, apex[2]])
+        pos = apex_world[None, :] + s_along[:, None] * y_world[None, :]
+        segments.append(Segment("stroke", pos, np.broadcast_to(world_frame, (len(pos), 3, 3)).copy(),
+                                st.speed_mm_s, True, -1, i))
+    return EdgeStrokeSet(tuple(segments), tuple(strokes), float(raster_start), float(spacing_mm), dihedral,
+                         rot, start.copy())
