@@ -58,8 +58,11 @@ from .errors import ConfigError, GeometryError
 from .gun import EllipticalBetaGun, GunModel, ParabolicGun
 from .surface_samples import SurfaceSamples
 
-#: Sub-step motion bound, as a fraction of the footprint's short semi-axis (gun.half_length_mm).
+#: Sub-step motion bound, as a fraction of the footprint's short semi-axis (gun.half_length_mm). The
+#: parabolic footprint has a kink at its rim, where the one-point rule converges only as step^2: it gets
+#: half the step (`default_step_fraction`).
 STEP_FRACTION = 0.1
+STEP_FRACTION_KINKED = 0.05
 #: Key-pose spacing for occlusion, as a fraction of the footprint's short semi-axis.
 OCCLUSION_STEP_FRACTION = 0.5
 #: Floats held at once by the engine's batches (about 160 MB).
@@ -133,6 +136,11 @@ class SprayRecord:
         object.__setattr__(self, "apex_mm", p)
         object.__setattr__(self, "frames", r)
         object.__setattr__(self, "gun_on", on)
+
+    @classmethod
+    def from_execution_log(cls, log) -> "SprayRecord":
+        """The record of an `opl.robot.execution.ExecutionLog` (its actual tcp = the gun apex)."""
+        return cls(log.time_s, log.tcp_position_mm, log.tcp_rotation, log.gun_on)
 
     @property
     def gun_on_time_s(self) -> float:
@@ -265,8 +273,16 @@ def _footprint_reach_mm(gun: GunModel) -> float:
     return math.hypot(gun.standoff_mm, max(gun.half_width_mm, gun.half_length_mm))
 
 
-def spray_quadrature(gun: GunModel, record: SprayRecord, step_fraction: float = STEP_FRACTION) -> SprayQuadrature:
-    """Evaluation poses and weights for the film integral over the record's gun-on time (module doc)."""
+def default_step_fraction(gun: GunModel) -> float:
+    """STEP_FRACTION, or STEP_FRACTION_KINKED for a footprint that is not smooth at its rim."""
+    return STEP_FRACTION_KINKED if isinstance(gun, ParabolicGun) else STEP_FRACTION
+
+
+def spray_quadrature(gun: GunModel, record: SprayRecord, step_fraction: float | None = None) -> SprayQuadrature:
+    """Evaluation poses and weights for the film integral over the record's gun-on time (module doc);
+    step_fraction defaults to `default_step_fraction(gun)`."""
+    if step_fraction is None:
+        step_fraction = default_step_fraction(gun)
     if not (isinstance(step_fraction, (int, float)) and math.isfinite(step_fraction) and step_fraction > 0):
         raise ConfigError(f"step_fraction = {step_fraction!r} must be a finite number > 0")
     step = step_fraction * gun.half_length_mm
@@ -754,7 +770,7 @@ def simulate_coating(
     *,
     occlusion: str | None = "auto",
     occluder_mesh: tuple[np.ndarray, np.ndarray] | None = None,
-    step_fraction: float = STEP_FRACTION,
+    step_fraction: float | None = None,
     occlusion_step_mm: float | None = None,
     max_floats: int = MAX_FLOATS,
     progress: Progress | None = None,
@@ -763,7 +779,8 @@ def simulate_coating(
 
     occlusion: ray backend ("auto", "embree", "trimesh", "pybullet"), or None to ignore occlusion.
     occluder_mesh: (vertices (V, 3) mm, faces (F, 3)) of everything that can block paint; default the part
-    itself (the samples' original mesh). step_fraction: sub-step motion / the footprint's short semi-axis.
+    itself (the samples' original mesh). step_fraction: sub-step motion / the footprint's short semi-axis
+    (default `default_step_fraction(gun)`).
     occlusion_step_mm: tool motion between occlusion key poses (default OCCLUSION_STEP_FRACTION x the short
     semi-axis; 0 casts at every pose). max_floats: bound on the floats held by one batch.
     progress: called with the fraction done (0..1] after each chunk of poses.
@@ -774,6 +791,8 @@ def simulate_coating(
         raise ConfigError(f"record must be a SprayRecord, not {type(record).__name__}")
     if not (isinstance(max_floats, (int, float)) and max_floats >= 1000):
         raise ConfigError(f"max_floats = {max_floats!r} must be >= 1000")
+    if occlusion is not None and occlusion not in OCCLUSION_BACKENDS:
+        raise ConfigError(f"occlusion backend {occlusion!r} not in {OCCLUSION_BACKENDS} (or None)")
     quad = spray_quadrature(gun, record, step_fraction)
     if occlusion_step_mm is None:
         occlusion_step_mm = OCCLUSION_STEP_FRACTION * gun.half_length_mm
