@@ -452,6 +452,32 @@ def _choose(fits: list[tuple[bool, _BranchFit]], q_near: np.ndarray, branch: int
     return max(pool, key=lambda c: (c[1].score, -float(np.linalg.norm(c[1].q[0] - q_near))))
 
 
+def _same_pose(seg_a: Segment, ka: int, kb: int, seg_b: Segment | None = None) -> bool:
+    """Whether sample ka of seg_a and sample kb of seg_b (default seg_a) are the same pose."""
+    seg_b = seg_a if seg_b is None else seg_b
+    return bool(np.linalg.norm(seg_a.positions_mm[ka] - seg_b.positions_mm[kb]) < 1e-3
+                and np.abs(seg_a.rotations[ka] - seg_b.rotations[kb]).max() < 1e-6)
+
+
+def _solve_via(robot: RobotModel, position_mm, rotation, flips, q_near):
+    """(q, branch, flipped, rotation) of the in-limit solution nearest q_near of one pose, or None."""
+    best, best_d = None, math.inf
+    for fl in flips:
+        r = _flipped(rotation[None])[0] if fl else rotation
+        ik = inverse_kinematics(robot, poses_from(position_mm, r))
+        for b in range(N_BRANCHES):
+            q = ik.joints[0, b]
+            if np.isnan(q).any():
+                continue
+            q = _shift_into_limits(robot, q, q_near)
+            if q is None:
+                continue
+            d = float(np.linalg.norm(q - q_near))
+            if d < best_d:
+                best, best_d = (q, b, fl, r), d
+    return best
+
+
 def solve_toolpath(robot: RobotModel, toolpath: ToolPath, q_start=None, symmetric_footprint: bool = True,
                    max_step_mm: float = DEFAULT_MAX_STEP_MM,
                    max_step_rad: float = DEFAULT_MAX_STEP_RAD) -> JointPath:
@@ -496,9 +522,10 @@ def solve_toolpath(robot: RobotModel, toolpath: ToolPath, q_start=None, symmetri
             scores = [sc for sc in scores if sc is not None]
             if not scores:
                 continue
+            # Distance from where the robot comes from to the patch's first stroke on this branch.
             first = next(i for i in members if any(fit0[i, fl][b].ok for fl in flips))
-            dist = min(float(np.linalg.norm(f.q[0] - q_ref)) for fl in flips
-                       for f in [_fit_branch(robot, preps[first, fl].ik.joints[:, b, :], b, q_ref)] if f.ok)
+            starts = [_fit_branch(robot, preps[first, fl].ik.joints[:, b, :], b, q_ref) for fl in flips]
+            dist = min(float(np.linalg.norm(f.q[0] - q_ref)) for f in starts if f.ok)
             key = (len(scores), min(scores), -dist)
             if best_key is None or key > best_key:
                 best_key, best_b = key, b
@@ -526,12 +553,14 @@ def solve_toolpath(robot: RobotModel, toolpath: ToolPath, q_start=None, symmetri
         raise KinematicsError(f"no stroke of the tool path can be reached: the part is out of reach "
                               f"({first.message})")
 
-    # Pass 3: the free ends of gun-off segments (not shared with a neighbouring stroke) become vias,
-    # solved nearest the configuration the robot comes from.
+    # Pass 3: the free ends of gun-off segments (not shared with a neighbouring stroke or the previous
+    # via) become vias, each solved on its own: nearest the next stroke's start for approach and
+    # transition moves, nearest the configuration the robot comes from otherwise.
     q_prev = q_home
+    last_via = None
     for i, seg in enumerate(segments):
         if i in solved:
-            q_prev = solved[i].q[-1]
+            q_prev, last_via = solved[i].q[-1], None
             continue
         if seg.kind in ("stroke", "turn"):
             continue
@@ -541,30 +570,46 @@ def solve_toolpath(robot: RobotModel, toolpath: ToolPath, q_start=None, symmetri
                 other = segments[nb].positions_mm[-1 if nb < i else 0]
                 if np.linalg.norm(other - seg.positions_mm[k]) < 1e-3:
                     continue
+            if ends and _same_pose(seg, ends[-1], k):
+                continue
             ends.append(k)
-        if len(ends) == 2 and np.linalg.norm(np.diff(seg.positions_mm[ends], axis=0)) < 1e-3:
+        if ends and last_via is not None and _same_pose(last_via[0], last_via[1], ends[0], seg):
             ends = ends[1:]
         if not ends:
             continue
-        pos, rot = seg.positions_mm[ends], seg.rotations[ends]
-        qs, used_rot, used_flip, failures = [], [], False, []
-        for fl in flips:
-            r = _flipped(rot) if fl else rot
-            ik = inverse_kinematics(robot, poses_from(pos, r))
-            fits = _fits(robot, _Prepared(i, seg, pos, r, np.asarray(ends, float), ik), q_prev)
-            pick = _choose([(fl, f) for f in fits], q_prev, None)
-            if pick is not None:
-                d = float(np.linalg.norm(pick[1].q[0] - q_prev))
-                qs.append((d, pick[1], r, fl))
-            else:
-                failures = fits
+        following = next((solved[k] for k in range(i + 1, len(segments)) if k in solved
+                          and solved[k].kind == "stroke"), None)
+        toward_next = seg.kind in ("approach", "transition") and following is not None
+        qs, rots, flipped, branches, bad = [], [], [], [], []
+        for k in ends:
+            ref = following.q[0] if toward_next and (k == ends[-1]) else q_prev
+            sol = _solve_via(robot, seg.positions_mm[k], seg.rotations[k], flips, ref)
+            if sol is None:
+                bad.append(k)
+                continue
+            q, b, fl, r = sol
+            qs.append(q)
+            rots.append(r)
+            flipped.append(fl)
+            branches.append(b)
+            q_prev = q
+        if bad:
+            ik = inverse_kinematics(robot, poses_from(seg.positions_mm, seg.rotations))
+            ok, reasons = _sample_reasons(robot, ik)
+            unreachable[i] = UnreachableSegment(i, seg.kind, seg.patch, seg.stroke, tuple(bad),
+                                                reasons[bad[0]] or "no in-limit IK solution", ok, reasons)
         if not qs:
-            src = _Prepared(i, seg, pos, rot, np.asarray(ends, float), inverse_kinematics(robot, poses_from(pos, rot)))
-            unreachable[i] = _unreachable(robot, src, failures)
             continue
-        _, fit, r, fl = min(qs, key=lambda c: c[0])
-        solved[i] = _to_joints(_Prepared(i, seg, pos, r, np.asarray(ends, float), None), fit, fl)
-        q_prev = fit.q[-1]
+        good = [k for k in ends if k not in bad]
+        q = np.array(qs)
+        a5 = np.abs(q[:, 4])
+        solved[i] = SegmentJoints(
+            segment_index=i, kind=seg.kind, patch=seg.patch, stroke=seg.stroke, gun_on=seg.gun_on,
+            speed_mm_s=float(seg.speed_mm_s), positions_mm=seg.positions_mm[good], rotations=np.array(rots),
+            source_index=np.asarray(good, dtype=float), q=q, branch=branches[0],
+            limit_margin_rad=float(np.min(np.minimum(q - robot.lower_rad, robot.upper_rad - q))),
+            wrist_angle_rad=float(np.min(np.minimum(a5, math.pi - a5))), flipped=flipped[0])
+        last_via = (seg, good[-1])
     return JointPath(
         segments=tuple(solved[i] for i in sorted(solved)),
         unreachable=tuple(unreachable[i] for i in sorted(unreachable)),

@@ -18,7 +18,7 @@ limit, so that the resampled trajectory stays inside the true limits.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import ruckig

@@ -191,3 +191,20 @@ def test_base_offset_moves_the_reachable_region(robot, panel):
 def test_poses_from_shapes():
     t = poses_from(np.zeros((2, 3)), np.repeat(np.eye(3)[None], 2, axis=0))
     assert t.shape == (2, 4, 4) and np.all(t[:, 3, 3] == 1.0)
+
+
+@pytest.mark.parametrize("name, centre, width, height", [
+    ("panel 1000 x 600", (1100.0, 0.0, 1200.0), 1000.0, 600.0),
+    ("seat 400 x 500", (1000.0, 0.0, 1100.0), 400.0, 500.0),
+])
+@pytest.mark.parametrize("vertical", [False, True])
+def test_documented_placements_are_comfortable(robot, name, centre, width, height, vertical):
+    """robots/README.md recommends these placements (gun plane, spraying +x): every stroke keeps at
+    least 15 deg from every joint limit and from the wrist singularity."""
+    kw = dict(centre_mm=centre, width_mm=width, height_mm=height, spacing_mm=50.0, speed_mm_s=500.0)
+    if vertical:
+        kw.update(width_mm=height, height_mm=width, across=(0.0, 0.0, 1.0))
+    jp = solve_toolpath(robot, raster_toolpath([kw]))
+    assert not jp.unreachable
+    worst = min(min(s.limit_margin_rad, s.wrist_angle_rad) for s in jp.strokes)
+    assert worst > math.radians(15.0), f"{name}: {math.degrees(worst):.1f} deg"

@@ -125,3 +125,18 @@ def test_transition_time_between_tool_poses(robot):
     d = forward_kinematics(robot, q)[0]
     t_min = 2.0 * math.sqrt((math.pi / 2) / robot.acceleration_rad_s2[0])
     assert transition_time_s(robot, a, d) >= t_min
+
+
+def test_two_patches_with_a_transition(robot, panel):
+    seat = dict(centre_mm=(1000.0, 300.0, 1000.0), width_mm=400.0, height_mm=200.0, spacing_mm=100.0,
+                speed_mm_s=400.0)
+    tp = raster_toolpath([dict(panel, height_mm=200.0), seat])
+    assert any(s.kind == "transition" for s in tp.segments)
+    jp = solve_toolpath(robot, tp)
+    assert not jp.unreachable and set(jp.patch_branches) == {0, 1}
+    tr = time_joint_path(robot, jp)
+    assert set(np.unique(tr.patch[tr.gun_on])) == {0, 1}
+    assert np.all(tr.patch[~tr.gun_on] == -1)
+    assert np.all(np.abs(tr.qd) <= robot.velocity_rad_s * (1 + TOL))
+    assert np.all(np.abs(tr.qdd) <= robot.acceleration_rad_s2 * (1 + TOL))
+    assert np.all(tr.q >= robot.lower_rad - TOL) and np.all(tr.q <= robot.upper_rad + TOL)
