@@ -9,7 +9,13 @@ elbow`). A stroke is solved on one branch from its first sample to its last, wit
 the nearest neighbour and shifted by whole turns (j4 +-200 deg, j6 +-400 deg allow two copies) to stay
 inside the limits. The branch is chosen per patch: the one that reaches most of its strokes, then the
 one that keeps farthest from joint limits and the wrist singularity (capped at a comfort margin), then
-the one nearest the previous configuration.
+the one nearest the previous configuration. A spray footprint is symmetric, so by default a stroke may
+also be painted with the gun turned half a turn about its spray axis (x, y -> -x, -y) when that is the
+more comfortable or nearer configuration (`SegmentJoints.flipped`).
+
+Gun-off segments are not followed pose by pose: turns are left to the timing (a jerk-limited joint move
+between the strokes' ends), and the free end poses of approach, retreat and transition segments become
+rest vias, each solved on its own nearest the stroke it leads to or comes from.
 """
 
 from __future__ import annotations
