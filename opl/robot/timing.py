@@ -9,7 +9,9 @@ jerk-limited point-to-point joint move with the gun off; a move joins the stroke
 matched velocity and acceleration, and gun-off vias (approach start, retreat end) are visited at rest.
 Where no move can join two strokes at speed (a turn that would overshoot a joint limit), the join speed
 is halved, down to rest, and the stroke slows towards that end (reported as a shortfall).
-The program starts and ends at rest (at the robot's home unless told otherwise).
+The program starts and ends at rest (at the robot's home unless told otherwise). It is sampled at a
+fixed step, 250 Hz by default (4 ms, the interpolation period of common robot controllers: at 500 mm/s
+the tool moves 2 mm per sample); the last sample is padded to the step and holds the final rest pose.
 
 Limits used: TIMING_LIMIT_FRACTION (0.95) of the model's velocity and acceleration limits, and its jerk
 limit, so that the resampled trajectory stays inside the true limits.
