@@ -101,7 +101,7 @@ def check_collisions(robot: RobotModel, time_s, q, part_mesh=None, floor: bool =
                      if oid is not None]
         for i in samples:
             world.set_q(q[i])
-            pb.performCollisionDetection(physicsClientId=c)
+            # (getClosestPoints computes its own narrow phase after resetJointState)
             for oid, name in obstacles:
                 pts = pb.getClosestPoints(world.robot_id, oid, margin_mm * MM, physicsClientId=c)
                 best: dict[int, tuple] = {}
