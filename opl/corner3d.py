@@ -549,6 +549,11 @@ def variable_tilt_strategy(study: CornerStudy, optimise_profiles: bool = False, 
     standoff. With optimise_profiles ("variable_tilt_opt") the zone lengths d2, d1 (the tilt profile) are
     optimised too, and every corner stroke's speed is the least-squares best within the study's speed
     bounds for each candidate (the speed profile)."""
+    problem, opt = _optimise_tilt(study, optimise_profiles, method, seed)
+    return problem.result("variable_tilt_opt" if optimise_profiles else "variable_tilt", opt.x, opt)
+
+
+def _optimise_tilt(study: CornerStudy, optimise_profiles: bool, method: str, seed: int):
     from .corner import de_minimise, pso_minimise
 
     problem = _TiltProblem(study, optimise_profiles, optimise_profiles)
@@ -559,7 +564,7 @@ def variable_tilt_strategy(study: CornerStudy, optimise_profiles: bool = False, 
         opt = de_minimise(problem.deviation, lo, hi, seed=seed, maxiter=60, popsize=8)
     else:
         raise ConfigError(f"unknown optimiser {method!r} (known: pso, de)")
-    return problem.result("variable_tilt_opt" if optimise_profiles else "variable_tilt", opt.x, opt)
+    return problem, opt
 
 
 def run_strategies(study: CornerStudy, seed: int = 0, method: str = "pso") -> list[StrategyResult]:
@@ -648,7 +653,8 @@ def edge_strokes(
     stroke. Without `optimise` the strokes are the paper's layout at the nominal standoff and raster speed
     (edge stroke on the bisector, face strokes at k w tilted by the zones' profile); with it the offsets,
     standoffs, tilt profile and speeds come from `variable_tilt_strategy(..., optimise_profiles=True)` for
-    this dihedral. Raises GeometryError for a degenerate edge or a dihedral outside [60, 150] deg.
+    this dihedral, with standoffs within +-25 % of standoff_mm and speeds within a factor 3 of the raster
+    speed. Raises GeometryError for a degenerate edge or a dihedral outside [60, 150] deg.
     """
     a = np.asarray(edge_start_mm, dtype=float).reshape(-1)
     b = np.asarray(edge_end_mm, dtype=float).reshape(-1)
@@ -659,6 +665,8 @@ def edge_strokes(
         raise GeometryError(f"edge from {a.tolist()} to {b.tolist()} has zero length")
     if not (math.isfinite(step_mm) and step_mm > 0):
         raise ConfigError(f"step_mm = {step_mm!r} must be > 0")
+    if not (math.isfinite(standoff_mm) and standoff_mm > 0):
+        raise ConfigError(f"standoff_mm = {standoff_mm!r} must be > 0")
     rot, dihedral = section_frame(normal_1, normal_2, b - a)
     if spacing_mm is None or speed_mm_s is None:
         r = periodic_spacing(gun, target_mm, tolerance=0.02)
@@ -666,16 +674,18 @@ def edge_strokes(
         speed_mm_s = r.v_mm_s if speed_mm_s is None else speed_mm_s
     study = CornerStudy(gun=gun, corner=ExternalCorner(dihedral), target_mm=target_mm, spacing_mm=spacing_mm,
                         speed_mm_s=speed_mm_s, standoff_mm=standoff_mm,
+                        standoff_bounds_mm=(0.75 * standoff_mm, 1.25 * standoff_mm),
                         speed_bounds_mm_s=(speed_mm_s / 3.0, 3.0 * speed_mm_s))
-    problem = _TiltProblem(study, free_zones=optimise, free_speed=optimise)
     if optimise:
-        res = variable_tilt_strategy(study, optimise_profiles=True, seed=seed)
-        face1 = [s for s in res.strokes if s.face in (EDGE, 1) and s.offset_mm < res.parameters["offsets_mm"][-1] + 1e-6]
-        first = res.parameters["first_offset_mm"]
+        problem, opt = _optimise_tilt(study, True, "pso", seed)
+        p = opt.x
     else:
-        first = spacing_mm
-        p = np.r_[first, np.full(problem.m + 1, standoff_mm)]
-        face1, _ = problem.strokes(p)
+        problem = _TiltProblem(study, free_zones=False, free_speed=False)
+        p = np.r_[spacing_mm, np.full(problem.m + 1, standoff_mm)]
+    face1, rest = problem.strokes(p)
+    speeds, _ = problem.speeds(face1, rest)
+    face1 = [replace(s, speed_mm_s=float(v)) for s, v in zip(face1, speeds)]
+    first = float(p[0])
     strokes = _both_faces(face1)
     raster_start = first + problem.m * spacing_mm
     # positions along the edge, moving along +y of each gun frame

@@ -216,3 +216,14 @@ def test_edge_strokes_reject_bad_geometry():
         edge_strokes([0, 0, 0], [0, 100, 0], [0, 0.5, 1], [1, 0, 0], BETA, 200.0)
     with pytest.raises(GeometryError, match="zero length"):
         edge_strokes([0, 0, 0], [0, 0, 0], [0, 0, 1], [1, 0, 0], BETA, 200.0)
+
+
+def test_optimised_edge_strokes_are_the_optimised_strategy(beta_90):
+    es = edge_strokes([0, 0, 0], [0, 1000, 0], [0, 0, 1], [1, 0, 0], BETA, 200.0, optimise=True, seed=0)
+    study = make_study("gasparetto2010", 90.0)
+    res = beta_90["variable_tilt_opt"]
+    corner = [s for s in res.strokes if s.offset_mm < es.raster_start_mm - 1e-6]
+    assert sorted((s.face, round(s.offset_mm, 6), round(s.speed_mm_s, 3)) for s in corner) == \
+        sorted((s.face, round(s.offset_mm, 6), round(s.speed_mm_s, 3)) for s in es.strokes)
+    lo, hi = study.speed_mm_s / 3, study.speed_mm_s * 3
+    assert all(lo - 1e-6 <= seg.speed_mm_s <= hi + 1e-6 for seg in es.segments)
