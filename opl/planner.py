@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from .errors import ConfigError, OplError
+from .errors import ConfigError, OplError, PlanningError
 from .part import Part, load_part
 from .raster import Candidate, PatchRaster, RasterOptions, Stroke, plan_patch
 from .scene import Scene
@@ -56,8 +56,9 @@ class Plan:
     """Everything the planner decided, with the figures behind each decision.
 
     patches: the segmentation; patch_count: the "auto" enumeration (None when K was fixed); labels:
-    (n_faces,) patch index per part face (-1: not painted); spacing; rasters: per patch (same index),
-    with every candidate and its scores; order; toolpath; timings_s: wall time per stage.
+    (n_faces,) patch index per part face (-1: not painted); spacing; rasters: one per planned patch (in
+    patch order), with every candidate and its scores; order: patch indices in spray order; toolpath;
+    timings_s: wall time per stage; skipped: (patch index, reason) of patches no raster could spray.
     """
 
     scene: Scene
@@ -70,6 +71,7 @@ class Plan:
     order: PatchOrder
     toolpath: ToolPath = field(repr=False)
     timings_s: dict
+    skipped: tuple[tuple[int, str], ...] = ()
 
     @property
     def chosen(self) -> tuple[Candidate, ...]:
@@ -108,8 +110,9 @@ class Plan:
                     "chosen": r.best.summary() | {"g": float(r.scores.g[r.chosen])},
                     "candidates": r.table(),
                 }
-                for p, r in zip(self.patches, self.rasters)
+                for p, r in ((r.patch, r) for r in self.rasters)
             ],
+            "skipped": [{"patch": i, "reason": why} for i, why in self.skipped],
             "spacing": self.spacing.as_dict(),
             "sequence": {
                 "order": self.order.order.tolist(),
@@ -202,9 +205,10 @@ def _oriented(c: Candidate, reverse: bool) -> tuple[list[Stroke], list[np.ndarra
     return [s.reversed() for s in c.strokes[::-1]], [w[::-1].copy() for w in c.connections[::-1]]
 
 
-def build_toolpath(rasters: tuple[PatchRaster, ...], order: PatchOrder, home_mm, approach_mm: float,
+def build_toolpath(rasters: dict[int, PatchRaster], order: PatchOrder, home_mm, approach_mm: float,
                    meta: dict | None = None) -> ToolPath:
-    """Approach, strokes, turns, transitions and retreat in the given patch order (module docstring)."""
+    """Approach, strokes, turns, transitions and retreat in the given patch order (module docstring).
+    rasters: by patch index."""
     home = np.asarray(home_mm, dtype=float)
     segs: list[Segment] = []
     prev: Stroke | None = None
@@ -256,10 +260,21 @@ def plan(scene: Scene, part: Part | None = None, *, transition_cost=None) -> Pla
                                    p.v_max_mm_s)
     with _stage("rasters", timings):
         options = RasterOptions.from_planning(p)
-        rasters = tuple(plan_patch(part, q, labels, scene.gun, spacing, options) for q in patches)
+        rasters, skipped = [], []
+        for q in patches:
+            try:
+                rasters.append(plan_patch(part, q, labels, scene.gun, spacing, options))
+            except PlanningError as exc:
+                skipped.append((q.index, str(exc)))
+        if not rasters:
+            raise PlanningError(f"{scene.source}: no patch can be sprayed: {skipped[0][1]}")
+        rasters = tuple(rasters)
     with _stage("sequence", timings):
         endpoints = np.stack([np.stack([r.best.start_mm, r.best.end_mm]) for r in rasters])
-        order = _sequence(endpoints, scene, transition_cost)
+        local = _sequence(endpoints, scene, transition_cost)
+        ids = np.array([r.patch.index for r in rasters])
+        order = PatchOrder(ids[local.order], local.reversed, local.total_cost, local.transition_costs,
+                           local.method, local.cost_kind)
     with _stage("toolpath", timings):
         meta = {
             "scene": scene.name,
@@ -270,5 +285,6 @@ def plan(scene: Scene, part: Part | None = None, *, transition_cost=None) -> Pla
             "standoff_mm": scene.standoff_mm,
             "target_mm": scene.coating.target_mm,
         }
-        toolpath = build_toolpath(rasters, order, p.home_mm, p.approach_mm, meta)
-    return Plan(scene, part, patches, count, labels, spacing, rasters, order, toolpath, timings)
+        by_patch = {r.patch.index: r for r in rasters}
+        toolpath = build_toolpath(by_patch, order, p.home_mm, p.approach_mm, meta)
+    return Plan(scene, part, patches, count, labels, spacing, rasters, order, toolpath, timings, tuple(skipped))

@@ -37,8 +37,11 @@ For one patch (opl.segmentation.Patch):
 6. Patterns. "zigzag" reverses every other line (short turns); "one-way" sprays every line the same
    way and flies back with the gun off over a lifted midpoint.
 7. Scores (opl.path_score). For every candidate (direction x pattern x projection): the paper's dc, ps,
-   lm, its G across the patch's candidates, and an estimated cycle time; the chosen candidate is the
-   largest G among those within `time_slack` of the fastest.
+   lm, its G across the patch's candidates, an estimated cycle time and the coverage (area fraction of
+   the patch within 0.6 w of a stroke). Stroke samples where the nozzle would be inside the part or have
+   part geometry closer than 0.8 x standoff in front of it are cut out (the stroke is split there and
+   pieces that are only extension are dropped), which is where coverage can fall short. The chosen
+   candidate: best coverage (within 1 %), then within `time_slack` of the fastest, then the largest G.
 
 Everything here is in the world frame, mm, s, rad.
 """
@@ -65,6 +68,12 @@ MIN_STROKE_MM = 1.0
 #: (half at each side) before another stroke is added: a band a few mm wider than the lattice would
 #: otherwise cost a whole stroke for a film change far inside the tolerance.
 EDGE_SLACK = 0.1
+#: Stroke samples whose nozzle has part geometry in front of it closer than this fraction of the standoff
+#: (or is inside the part) are trimmed from the stroke's ends.
+NOZZLE_CLEARANCE = 0.8
+#: A face counts as covered when a stroke's aimed surface point is within this many spacings of it (the
+#: raster leaves no point farther than w/2 from a stroke, plus slack for the sampling step).
+COVER_RADIUS = 0.6
 
 
 @dataclass(frozen=True)
@@ -84,6 +93,7 @@ class RasterOptions:
     travel_speed_mm_s: float = 500.0
     accel_mm_s2: float = 2000.0
     lift_mm: float = 100.0
+    surface_spacing: bool = True
 
     @classmethod
     def from_planning(cls, spec) -> "RasterOptions":
@@ -102,6 +112,7 @@ class RasterOptions:
             travel_speed_mm_s=spec.travel_speed_mm_s,
             accel_mm_s2=spec.accel_mm_s2,
             lift_mm=spec.approach_mm,
+            surface_spacing=spec.surface_spacing,
         )
 
 
@@ -183,6 +194,7 @@ class Candidate:
     figures: PlanFigures
     time_s: float
     plane: PlaneFrame = field(repr=False)
+    coverage: float = 1.0
 
     @property
     def start_mm(self) -> np.ndarray:
@@ -212,6 +224,7 @@ class Candidate:
             "stroke_length_mm": self.stroke_length_mm,
             "connect_length_mm": self.connect_length_mm,
             "time_s": self.time_s,
+            "coverage": self.coverage,
         }
 
 
@@ -249,6 +262,7 @@ class _PatchGeometry:
     segments with their kind (True = free edge)."""
 
     sub: trimesh.Trimesh
+    whole: trimesh.Trimesh  # the part's full mesh, for nozzle clearance
     vertex_normals: np.ndarray
     boundary: np.ndarray  # (e, 2, 3) segment end points
     free: np.ndarray  # (e,) bool
@@ -313,7 +327,7 @@ def patch_geometry(part: Part, patch: Patch, labels: np.ndarray, options: Raster
     radius = options.normal_smoothing_mm or gun.half_width_mm
     vn = _smoothed_vertex_normals(sub, radius, patch.normal)
     seg, free = _boundary(part, patch, labels, options.sharp_edge_rad)
-    return _PatchGeometry(sub, vn, seg, free)
+    return _PatchGeometry(sub, part.mesh, vn, seg, free)
 
 
 def plane_frames(patch: Patch, part: Part, projection: str) -> list[PlaneFrame]:
@@ -383,46 +397,95 @@ def _nearest_free(points: np.ndarray, seg: np.ndarray, free: np.ndarray) -> np.n
     return free[np.argmin(d, axis=1)]
 
 
-def _side_free(seg_t: np.ndarray, seg_len: np.ndarray, free: np.ndarray, edge: float, side: int, w: float) -> bool:
-    """Is the raster's side (side = -1: low t, +1: high t) mostly free edge? Looks at the boundary
-    segments within w/2 of the extreme, weighted by length."""
+def _side(seg_t: np.ndarray, seg_len: np.ndarray, free: np.ndarray, edge: float, side: int, w: float
+          ) -> tuple[bool, float]:
+    """Kind of the raster's side (side = -1: low t, +1: high t) and where its border lies.
+
+    Looks at the boundary segments within w/2 of the extreme t, weighted by length: mostly free edge ->
+    (True, the extreme t); mostly shared -> (False, the length-weighted mean t of those shared segments,
+    which both patches of a border see alike)."""
     near = (seg_t.max(axis=1) >= edge - w / 2) if side > 0 else (seg_t.min(axis=1) <= edge + w / 2)
-    if not near.any():
-        return True
-    return bool(seg_len[near & free].sum() >= 0.5 * seg_len[near].sum())
+    if not near.any() or seg_len[near & free].sum() >= 0.5 * seg_len[near].sum():
+        return True, edge
+    shared = near & ~free
+    mid = seg_t[shared].mean(axis=1)
+    return False, float(np.average(mid, weights=np.maximum(seg_len[shared], 1e-12)))
 
 
 @dataclass(frozen=True)
 class _Line2D:
-    """A 2D stroke: line index, t, s0, s1 (with extensions already applied)."""
+    """A 2D stroke: line index, t, s0, s1 (with extensions already applied); core0, core1: the part
+    of it over the patch's band (without the extensions)."""
 
     line: int
     t: float
     s0: float
     s1: float
+    core0: float = -math.inf
+    core1: float = math.inf
 
 
-def raster_lines(tri_st: np.ndarray, seg_st: np.ndarray, free: np.ndarray, w: float, a_half: float,
-                 ext_along: float, margin_free: float) -> list[_Line2D]:
+def surface_arc(tri_st: np.ndarray, normals_etn: np.ndarray, areas: np.ndarray, w: float, bin_mm: float = 5.0
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Arc length across the strokes on the surface as a function of the plane's t: (t_grid, arc_grid).
+
+    A face whose normal, in the (along, across, plane normal) frame, is normals_etn contributes the stretch
+    sqrt(1 + slope^2) with slope = n_across / n_normal (how much surface one mm of t covers); stretches
+    are area-averaged in bins of bin_mm along t and integrated. Beyond the patch (and in empty bins) the
+    stretch is 1."""
+    tc = tri_st[..., 1].mean(axis=1)
+    lo, hi = float(tri_st[..., 1].min()) - 3 * w, float(tri_st[..., 1].max()) + 3 * w
+    nb = max(1, int(math.ceil((hi - lo) / bin_mm)))
+    edges = lo + np.arange(nb + 1) * bin_mm
+    nz = np.where(np.abs(normals_etn[:, 2]) > 0.2, np.abs(normals_etn[:, 2]), 0.2)  # cap the stretch at ~5
+    stretch = np.sqrt(1.0 + (normals_etn[:, 1] / nz) ** 2)
+    b = np.clip(((tc - lo) / bin_mm).astype(int), 0, nb - 1)
+    wsum = np.bincount(b, weights=areas, minlength=nb)
+    ssum = np.bincount(b, weights=areas * stretch, minlength=nb)
+    k = np.where(wsum > 0, ssum / np.where(wsum > 0, wsum, 1.0), 1.0)
+    arc = np.concatenate([[0.0], np.cumsum(k * bin_mm)])
+    return edges, arc
+
+
+def raster_lines(tri_st: np.ndarray, seg_st: np.ndarray, free: np.ndarray, w: float, ext_along: float,
+                 margin_free: float, arc: tuple[np.ndarray, np.ndarray] | None = None) -> list[_Line2D]:
     """2D strokes in (s, t) coordinates (s along the strokes) for a patch whose projected triangles are
-    tri_st (m, 3, 2) and boundary segments seg_st (e, 2, 2) with kinds `free` (module docstring, step 3-4)."""
+    tri_st (m, 3, 2) and boundary segments seg_st (e, 2, 2) with kinds `free` (module docstring, step 3-4).
+
+    arc: (t_grid, arc_grid) from `surface_arc`; the lines are then spaced w apart along the surface, not
+    along the plane (None: the plane)."""
     t_all = tri_st[..., 1]
     t_min, t_max = float(t_all.min()), float(t_all.max())
+    if arc is None:
+        arc = (np.array([t_min - 1e6, t_max + 1e6]), np.array([0.0, t_max - t_min + 2e6]))
+    to_arc = lambda t: np.interp(t, arc[0], arc[1])  # noqa: E731
+    to_t = lambda a: np.interp(a, arc[1], arc[0])  # noqa: E731
     seg_t = seg_st[..., 1]
     seg_len = np.linalg.norm(seg_st[:, 1] - seg_st[:, 0], axis=1)
-    m_lo = margin_free if _side_free(seg_t, seg_len, free, t_min, -1, w) else -w / 2
-    m_hi = margin_free if _side_free(seg_t, seg_len, free, t_max, 1, w) else -w / 2
-    lo, hi = t_min - m_lo, t_max + m_hi
+    free_lo, t_lo = _side(seg_t, seg_len, free, t_min, -1, w)
+    free_hi, t_hi = _side(seg_t, seg_len, free, t_max, 1, w)
+    lo = to_arc(t_lo) - margin_free if free_lo else to_arc(t_lo) + w / 2
+    hi = to_arc(t_hi) + margin_free if free_hi else to_arc(t_hi) - w / 2
     span = hi - lo
     n = 1 + max(0, int(math.ceil(span / w - EDGE_SLACK)))  # the lattice may fall short by EDGE_SLACK w
-    tc = 0.5 * (lo + hi) if span > 0 else 0.5 * (t_min + t_max)
-    ts = tc + (np.arange(n) - (n - 1) / 2.0) * w
+    if free_lo and not free_hi:  # anchor the outermost stroke half a spacing inside a shared border
+        a_s = hi - (n - 1 - np.arange(n)) * w
+    elif free_hi and not free_lo:
+        a_s = lo + np.arange(n) * w
+    else:
+        ac = 0.5 * (lo + hi) if span > 0 else to_arc(0.5 * (t_min + t_max))
+        a_s = ac + (np.arange(n) - (n - 1) / 2.0) * w
+    ts = to_t(a_s)
     eps = 1e-6 * max(1.0, t_max - t_min)
-    offsets = np.linspace(-w / 2, w / 2, BAND_SAMPLES)
     lines = []
     bridge = 2.0 * max(ext_along, 1.0)
     for j, tj in enumerate(ts):
-        samples = np.clip(tj + offsets, t_min + eps, t_max - eps)
+        b_lo, b_hi = tj - w / 2, tj + w / 2
+        if b_hi < t_min:  # a line beyond the patch (margin at a free edge) serves the edge strip
+            b_lo, b_hi = t_min, t_min + w / 2
+        elif b_lo > t_max:
+            b_lo, b_hi = t_max - w / 2, t_max
+        samples = np.clip(np.linspace(b_lo, b_hi, BAND_SAMPLES), t_min + eps, t_max - eps)
         ivs = [iv for iv in _line_intervals(tri_st, samples) if len(iv)]
         if not ivs:
             continue
@@ -430,11 +493,11 @@ def raster_lines(tri_st: np.ndarray, seg_st: np.ndarray, free: np.ndarray, w: fl
         tq = float(np.clip(tj, t_min, t_max))
         ends = np.column_stack([merged.ravel(), np.full(merged.size, tq)])
         kinds = _nearest_free(ends, seg_st, free).reshape(-1, 2)
-        for (s0, s1), (f0, f1) in zip(merged, kinds):
-            s0 -= ext_along if f0 else 0.0
-            s1 += ext_along if f1 else 0.0
+        for (c0, c1), (f0, f1) in zip(merged, kinds):
+            s0 = c0 - (ext_along if f0 else 0.0)
+            s1 = c1 + (ext_along if f1 else 0.0)
             if s1 - s0 >= MIN_STROKE_MM:
-                lines.append(_Line2D(j, float(tj), float(s0), float(s1)))
+                lines.append(_Line2D(j, float(tj), float(s0), float(s1), float(c0), float(c1)))
     return lines
 
 
@@ -442,18 +505,20 @@ def raster_lines(tri_st: np.ndarray, seg_st: np.ndarray, free: np.ndarray, w: fl
 
 
 def _map_lines(lines: list[_Line2D], plane: PlaneFrame, theta: float, geom: _PatchGeometry, gun: GunModel,
-               speed: float, step: float, patch_index: int) -> list[Stroke]:
+               speed: float, step: float, patch_index: int, w_mm: float) -> list[Stroke]:
     """Sample the 2D strokes, cast them onto the patch and build the gun poses (module docstring, step 5)."""
     d2 = np.array([math.cos(theta), math.sin(theta)])
     e2 = np.array([-math.sin(theta), math.cos(theta)])
     d3 = d2[0] * plane.u + d2[1] * plane.v
-    counts, st = [], []
+    counts, st, core = [], [], []
     for ln in lines:
         k = max(2, int(math.ceil((ln.s1 - ln.s0) / step)) + 1)
         s = np.linspace(ln.s0, ln.s1, k)
         st.append(s[:, None] * d2 + ln.t * e2)
+        core.append((s >= ln.core0 - 1e-9) & (s <= ln.core1 + 1e-9))
         counts.append(k)
     st = np.vstack(st)
+    core = np.concatenate(core)
     verts = np.asarray(geom.sub.vertices)
     hv = plane.height(verts)
     top = float(hv.max()) + 10.0
@@ -483,13 +548,39 @@ def _map_lines(lines: list[_Line2D], plane: PlaneFrame, theta: float, geom: _Pat
     x = np.cross(y, z)
     rot = np.stack([x, y, z], axis=2)
     pos = surf + gun.standoff_mm * normal
+    ok = ~_blocked(geom.whole, pos, z, gun.standoff_mm)
     strokes = []
     start = 0
     for ln, k in zip(lines, counts):
-        sl = slice(start, start + k)
-        strokes.append(Stroke(pos[sl], rot[sl], surf[sl], float(speed), patch_index, ln.line))
+        sl = np.arange(start, start + k)
         start += k
+        need = min(0.5 * w_mm, 0.5 * (min(ln.core1, ln.s1) - max(ln.core0, ln.s0)))
+        # split at blocked samples; keep the runs that pass over the patch's band for at least half a
+        # spacing (or half the band's length), not runs that are only extension
+        run_id = np.cumsum(np.concatenate([[1], np.diff(ok[sl].astype(int)) != 0]))
+        for r in np.unique(run_id[ok[sl]]):
+            idx = sl[(run_id == r) & ok[sl]]
+            if len(idx) >= 2 and core[idx].sum() * step >= need:
+                a, b = idx[0], idx[-1] + 1
+                strokes.append(Stroke(pos[a:b], rot[a:b], surf[a:b], float(speed), patch_index, ln.line))
     return strokes
+
+
+def _blocked(mesh: trimesh.Trimesh, nozzle: np.ndarray, spray: np.ndarray, standoff: float) -> np.ndarray:
+    """(n,) bool: nozzle positions inside the part (the first face behind the nozzle is met from inside)
+    or with part geometry in front of the nozzle at less than NOZZLE_CLEARANCE x standoff."""
+    n = len(nozzle)
+    bad = np.zeros(n, dtype=bool)
+    back = -spray
+    hit, ri, ti = mesh.ray.intersects_location(nozzle, back, multiple_hits=False)
+    if len(ri):
+        inside = np.einsum("ij,ij->i", back[ri], np.asarray(mesh.face_normals)[ti]) > 0
+        bad[ri[inside]] = True
+    hit, ri, ti = mesh.ray.intersects_location(nozzle, spray, multiple_hits=False)
+    if len(ri):
+        d = np.linalg.norm(hit - nozzle[ri], axis=1)
+        bad[ri[d < NOZZLE_CLEARANCE * standoff]] = True
+    return bad
 
 
 # ----------------------------------------------------------------------------------------- patterns
@@ -544,6 +635,13 @@ def directions(tri_st: np.ndarray, areas: np.ndarray, step_rad: float) -> list[f
     return out
 
 
+def coverage(strokes: list[Stroke], centers_mm: np.ndarray, areas_mm2: np.ndarray, radius_mm: float) -> float:
+    """Area fraction of the faces (centres (m, 3)) within radius_mm of a stroke's aimed surface points."""
+    pts = np.vstack([s.surface_mm for s in strokes])
+    d, _ = cKDTree(pts).query(centers_mm, distance_upper_bound=radius_mm)
+    return float(areas_mm2[np.isfinite(d)].sum() / areas_mm2.sum())
+
+
 def effective_half_width_mm(gun: GunModel, w_mm: float, tolerance: float = 0.05) -> float:
     """The lateral offset beyond which one pass lays less than tolerance / 2 of the raster's film (mm).
 
@@ -574,16 +672,28 @@ def plan_patch(part: Part, patch: Patch, labels: np.ndarray, gun: GunModel, spac
         margin = options.edge_overspray_across_mm
     tri3 = np.asarray(part.mesh.vertices)[np.asarray(part.mesh.faces)[patch.faces]]
     areas = part.face_areas_mm2[patch.faces]
+    face_n = part.face_normals[patch.faces]
+    centers = part.face_centers_mm[patch.faces]
     cands: list[Candidate] = []
+    blocked_everywhere = False
     for plane in plane_frames(patch, part, options.projection):
         tri2 = plane.to2d(tri3)
         seg2 = plane.to2d(geom.boundary)
         for theta in directions(tri2, areas, options.direction_step_rad):
             rot = np.array([[math.cos(theta), math.sin(theta)], [-math.sin(theta), math.cos(theta)]])
-            lines = raster_lines(tri2 @ rot.T, seg2 @ rot.T, geom.free, w, gun.half_width_mm, ext_along, margin)
+            tri_st = tri2 @ rot.T
+            d3 = math.cos(theta) * plane.u + math.sin(theta) * plane.v
+            e3 = -math.sin(theta) * plane.u + math.cos(theta) * plane.v
+            etn = face_n @ np.column_stack([d3, e3, plane.normal])
+            arc = surface_arc(tri_st, etn, areas, w) if options.surface_spacing else None
+            lines = raster_lines(tri_st, seg2 @ rot.T, geom.free, w, ext_along, margin, arc)
             if not lines:
                 continue
-            strokes = _map_lines(lines, plane, theta, geom, gun, v, options.step_mm, patch.index)
+            strokes = _map_lines(lines, plane, theta, geom, gun, v, options.step_mm, patch.index, w)
+            if not strokes:
+                blocked_everywhere = True
+                continue
+            cover = coverage(strokes, centers, areas, COVER_RADIUS * w)
             for pattern in options.patterns:
                 ordered, conns = order_strokes(strokes, pattern, plane.normal, options.lift_mm)
                 legs = []
@@ -596,10 +706,12 @@ def plan_patch(part: Part, patch: Patch, labels: np.ndarray, gun: GunModel, spac
                 t = cycle_time_s([s.length_mm for s in ordered], v, conn_len, options.travel_speed_mm_s,
                                  options.accel_mm_s2)
                 cands.append(Candidate(patch.index, plane.kind, theta, pattern, tuple(ordered), tuple(conns), figs,
-                                       t, plane))
+                                       t, plane, cover))
     if not cands:
-        raise PlanningError(f"patch {patch.index}: no raster line crosses the patch ({len(patch.faces)} faces, "
-                            f"area {patch.area_mm2:.0f} mm^2)")
+        why = ("the nozzle would be inside or right behind the part on every raster line" if blocked_everywhere
+               else "no raster line crosses it")
+        raise PlanningError(f"patch {patch.index} ({len(patch.faces)} faces, {patch.area_mm2:.0f} mm^2): {why}")
     scores = g_scores([c.figures for c in cands], options.score_weights)
-    chosen = select(scores.g, np.array([c.time_s for c in cands]), options.time_slack)
+    chosen = select(scores.g, np.array([c.time_s for c in cands]), options.time_slack,
+                    np.array([c.coverage for c in cands]))
     return PatchRaster(patch, tuple(cands), scores, chosen)

@@ -107,6 +107,8 @@ class PlanningSpec:
     fastest compete on G. score_weights: (w1, w2, w3) of G. home_mm: the gun's home point.
     approach_mm: retract distance along the spray axis for approach, retreat and transitions.
     travel_speed_mm_s, accel_mm_s2: gun-off speed and acceleration used for cycle-time estimates only.
+    surface_spacing: space the raster lines w apart along the surface across the strokes (true) or
+    along the projection plane (false, the paper's way).
     """
 
     segmentation: str = "planar"
@@ -134,6 +136,7 @@ class PlanningSpec:
     approach_mm: float = 100.0
     travel_speed_mm_s: float = 500.0
     accel_mm_s2: float = 2000.0
+    surface_spacing: bool = True
 
 
 @dataclass(frozen=True)
@@ -446,6 +449,7 @@ def _parse_planning(t: _Table) -> PlanningSpec:
         approach_mm=t.finite("approach_mm", d.approach_mm, lo=0.0),
         travel_speed_mm_s=t.finite("travel_speed_mm_s", d.travel_speed_mm_s, lo=0.0, lo_open=True),
         accel_mm_s2=t.finite("accel_mm_s2", d.accel_mm_s2, lo=0.0, lo_open=True),
+        surface_spacing=t.boolean("surface_spacing", d.surface_spacing),
     )
     t.close()
     return _check_planning_values(spec, t.source)
