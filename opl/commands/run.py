@@ -1,0 +1,71 @@
+"""`opl run SCENE.toml`: plan, time, execute and coat a scene; write CSVs, report, recording and plots."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from ..errors import ConfigError
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("run", help="the whole pipeline: plan -> robot -> execution -> film -> outputs")
+    p.add_argument("scene", help="scene file (TOML)")
+    p.add_argument("--out", help="output folder (default out/<scene name>/)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--no-recording", action="store_true", help="skip recording.rrd")
+    p.add_argument("--spawn", action="store_true", help="open the rerun viewer on the recording afterwards")
+    p.set_defaults(run=run)
+
+
+def summary_lines(report: dict, out_dir: Path) -> list[str]:
+    th, thc, paint = report["thickness"], report["thickness_covered"], report["paint"]
+    tol = th["tolerance"]
+
+    def pct(x):
+        return "n/a" if x is None else f"{100 * x:.1f} %"
+
+    rows = [
+        ("cycle time", f"{report['cycle_time_s']:.1f} s (gun on {report['gun_on_time_s']:.1f} s)"),
+        ("patches / strokes", f"{len(report['patches'])} / {sum(p['strokes'] for p in report['patches'])}"),
+        ("tool path", f"{report['path_length_mm'] / 1000:.2f} m (spraying {report['spray_length_mm'] / 1000:.2f} m)"),
+        ("film target", f"{th['target_mm']:g} mm +-{100 * tol:g} %"),
+        ("film mean/min/max", f"{th['mean_mm']:.3f} / {th['min_mm']:.3f} / {th['max_mm']:.3f} mm (std {th['std_mm']:.3f})"),
+        ("within tolerance", f"{pct(th['within_tolerance_area_fraction'])} of the area to paint, "
+                             f"{pct(thc['within_tolerance_area_fraction'])} of the area covered"),
+        ("paint", f"sprayed {paint['sprayed_mm3'] / 1000:.1f} cm3, deposited {paint['deposited_mm3'] / 1000:.1f} cm3, "
+                  f"transfer efficiency {pct(paint['transfer_efficiency'])}"),
+        ("tracking error", f"max {report['tracking_error']['max_mm']:.3f} mm, rms {report['tracking_error']['rms_mm']:.3f} mm"),
+        ("joint limits used", f"velocity {pct(report['joints']['max_velocity_fraction'])}, "
+                              f"acceleration {pct(report['joints']['max_acceleration_fraction'])}"),
+        ("unreachable strokes", str(len(report["unreachable_strokes"]))),
+        ("slowed strokes", str(len(report["speed_shortfalls"]))),
+        ("collisions", f"{report['collisions']['count']} samples within {report['collisions']['margin_mm']:g} mm"),
+        ("wall time", f"{report['timing_s']['total']:.1f} s ({report['timing_s']['cycle_to_wall_ratio']}x the cycle)"),
+        ("outputs", str(out_dir)),
+    ]
+    width = max(len(k) for k, _ in rows)
+    return [f"  {k:<{width}}  {v}" for k, v in rows]
+
+
+def run(args) -> int:
+    from ..outputs import write_outputs
+    from ..pipeline import run_scene
+    from ..scene import load_scene
+
+    scene = load_scene(args.scene)
+    out_dir = Path(args.out) if args.out else Path("out") / scene.name
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ConfigError(f"--out {out_dir}: exists and is not a folder")
+    result = run_scene(scene, show_progress=not args.no_progress)
+    written, report = write_outputs(result, out_dir, recording=not args.no_recording)
+    print(f"opl run {scene.name}:")
+    print("\n".join(summary_lines(report, out_dir)))
+    for u in report["unreachable_strokes"][:10]:
+        print(f"  unreachable: {u['reason']}", file=sys.stderr)
+    if args.spawn and "recording.rrd" in written:
+        from .view import viewer_command
+        import subprocess
+
+        subprocess.Popen(viewer_command(written["recording.rrd"], False, None))
+    return 0

@@ -1,0 +1,159 @@
+"""Writing a run's outputs (the I/O edge of `opl run`): CSVs, report.json, the rerun recording, plots.
+
+Everything is computed first and each file is written through a temporary file and renamed, so a failed
+or interrupted run never leaves a truncated file, and an earlier run's files stay until replaced.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import atomic_open
+from .report import build_report
+
+#: Motion samples per second kept in the recording (the simulation runs at 250 Hz).
+RECORDING_RATE_HZ = 25.0
+COATING_COLUMNS = ("x_mm", "y_mm", "z_mm", "nx", "ny", "nz", "area_mm2", "thickness_mm")
+
+
+def write_coating_csv(path: Path, coating) -> Path:
+    s = coating.samples
+    with atomic_open(path, "w", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(COATING_COLUMNS)
+        data = np.column_stack([s.points_mm, s.normals, s.areas_mm2, coating.thickness_mm])
+        for row in data:
+            w.writerow([repr(float(v)) for v in row])
+    return Path(path)
+
+
+def write_json(path: Path, data: dict) -> Path:
+    with atomic_open(path, "w") as fh:
+        json.dump(data, fh, indent=2, sort_keys=False, allow_nan=False)
+        fh.write("\n")
+    return Path(path)
+
+
+def vertex_film(samples, face_film: np.ndarray) -> np.ndarray:
+    """Per-vertex film (..., n_vertices) of the sample mesh: area-weighted mean of the faces around it."""
+    faces = samples.faces
+    n = len(samples.vertices_mm)
+    w = np.zeros(n)
+    np.add.at(w, faces.ravel(), np.repeat(samples.areas_mm2, 3))
+    film = np.atleast_2d(face_film)
+    out = np.zeros((film.shape[0], n))
+    weighted = film * samples.areas_mm2
+    for k in range(3):
+        for f in range(film.shape[0]):
+            out[f] += np.bincount(faces[:, k], weights=weighted[f], minlength=n)
+    return out / np.where(w > 0, w, 1.0)
+
+
+def run_recording_data(result):
+    """The `RecordingData` of an `opl run`: planned strokes by patch, unreachable strokes in red."""
+    plan = result.plan
+    strokes = plan.toolpath.strokes
+    segs = plan.toolpath.segments
+    unreachable = sorted({u.segment_index for u in result.joint_path.unreachable_strokes})
+    return recording_data(
+        result.scene, result.robot, result.execution, result.samples, result.film_frames,
+        face_patch=plan.labels[result.samples.source_face],
+        planned_paths=tuple(s.positions_mm for s in strokes),
+        planned_path_patch=tuple(int(s.patch) for s in strokes),
+        unreachable_paths=tuple(segs[i].positions_mm for i in unreachable),
+    )
+
+
+def recording_data(scene, robot, log, samples, film_frames, *, face_patch, planned_paths=(), planned_path_patch=(),
+                   unreachable_paths=()):
+    """`RecordingData` for an executed program: the sample mesh with film frames, the gun, the robot's
+    links (at RECORDING_RATE_HZ), the paths and the time series."""
+    from .recording import BoxShape, CylinderShape, LinkTrack, RecordingData
+    from .robot.visuals import link_poses, link_visuals
+
+    t = log.time_s
+    step = max(1, int(round((len(t) / max(t[-1] - t[0], 1e-9)) / RECORDING_RATE_HZ)))
+    idx = np.arange(0, len(t), step)
+    if idx[-1] != len(t) - 1:
+        idx = np.append(idx, len(t) - 1)
+    pos = log.tcp_position_mm
+    speed = np.zeros(len(t))
+    speed[1:] = np.linalg.norm(np.diff(pos, axis=0), axis=1) / np.maximum(np.diff(t), 1e-12)
+    visuals = link_visuals(robot.urdf_path)
+    poses = link_poses(robot, log.q[idx], sorted({v.link for v in visuals}))
+    links = []
+    counts: dict[str, int] = {}
+    for v in visuals:
+        k = counts[v.link] = counts.get(v.link, -1) + 1
+        shape = (BoxShape(np.asarray(v.size_mm) / 2, np.asarray(v.origin_mm), np.asarray(v.quat_xyzw), v.rgba)
+                 if v.kind == "box" else
+                 CylinderShape(v.radius_mm, v.length_mm, np.asarray(v.origin_mm), np.asarray(v.quat_xyzw), v.rgba))
+        p, q = poses[v.link]
+        links.append(LinkTrack(f"{v.link}-{k}", shape, p, q))
+    return RecordingData(
+        vertices_mm=samples.vertices_mm,
+        faces=samples.faces,
+        face_patch=np.asarray(face_patch, dtype=np.int64),
+        film_times_s=film_frames.times_s,
+        film_thickness_mm=vertex_film(samples, film_frames.thickness_mm),
+        target_mm=scene.coating.target_mm,
+        tolerance=scene.coating.tolerance,
+        times_s=t[idx],
+        gun_positions_mm=pos[idx],
+        gun_quaternions_xyzw=log.tcp_quaternion_xyzw[idx],
+        gun_on=log.gun_on[idx],
+        tool_speed_mm_s=speed[idx],
+        joint_positions_rad=log.q[idx],
+        links=tuple(links),
+        planned_paths=tuple(planned_paths),
+        planned_path_patch=tuple(planned_path_patch),
+        executed_path_mm=pos[idx],
+        unreachable_paths=tuple(unreachable_paths),
+        joint_names=tuple(f"q{j + 1}" for j in range(6)),
+        gun_standoff_mm=scene.standoff_mm,
+        gun_half_angle_rad=float(np.arctan(scene.gun.cone_tan)),
+        name=f"opl {scene.name}",
+    )
+
+
+def write_film_plots(scene, part, coating, out_dir: Path) -> dict[str, Path]:
+    """The film-thickness histogram (faces to be painted) and a picture of the part coloured by film."""
+    from .plots import plot_part_film, plot_thickness_histogram
+
+    samples = coating.samples
+    mask = samples.mask_from_source_faces(part.paint_mask)
+    target, tol = scene.coating.target_mm, scene.coating.tolerance
+    return {
+        "thickness_histogram.png": plot_thickness_histogram(
+            coating.thickness_mm[mask], samples.areas_mm2[mask], target, tol, out_dir / "thickness_histogram.png"),
+        "film.png": plot_part_film(samples.vertices_mm, samples.faces, coating.thickness_mm, target, tol,
+                                   out_dir / "film.png", title=f"{scene.name}: film thickness"),
+    }
+
+
+def write_outputs(result, out_dir: Path, *, recording: bool = True, plots: bool = True) -> tuple[dict[str, Path], dict]:
+    """Write every output of a run into out_dir; returns ({name: path}, the report)."""
+    from .robot.trajectory_csv import write_execution_csv, write_trajectory_csv
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    robot = result.robot
+    written = {
+        "trajectory.csv": write_trajectory_csv(out_dir / "trajectory.csv", robot, result.trajectory),
+        "executed.csv": write_execution_csv(out_dir / "executed.csv", robot, result.execution),
+        "coating.csv": write_coating_csv(out_dir / "coating.csv", result.coating),
+    }
+    if plots:
+        written.update(write_film_plots(result.scene, result.plan.part, result.coating, out_dir))
+    if recording:
+        from .recording import write_recording
+
+        written["recording.rrd"] = write_recording(run_recording_data(result), out_dir / "recording.rrd")
+    report = build_report(result)
+    report["outputs"] = sorted(list(written) + ["report.json"])
+    written["report.json"] = write_json(out_dir / "report.json", report)
+    return written, report

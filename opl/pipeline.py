@@ -1,0 +1,182 @@
+"""The whole OPL run: Scene -> Plan -> JointPath -> JointTrajectory -> ExecutionLog -> CoatingMap.
+
+`run_scene` chains the stages (each timed, with a progress bar, and naming itself in its errors) and
+returns a `RunResult` holding every stage's value; nothing is written here (see `opl.outputs`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .coating import CoatingMap, SprayRecord, simulate_coating
+from .errors import ConfigError, KinematicsError, TimingError
+from .planner import Plan, PatchOrder, build_toolpath, plan
+from .scene import Scene
+from .stages import StageClock, stage
+from .surface_samples import SurfaceSamples, max_edge_for_gun, sample_surface
+
+#: Film snapshots kept for the recording's timeline (the film is also exact at the end).
+FILM_FRAMES = 60
+#: Collision checks every this many trajectory samples (250 Hz -> 50 checks per second).
+COLLISION_STRIDE = 5
+SHIPPED_URDF = Path(__file__).resolve().parent.parent / "robots" / "irb52" / "irb52.urdf"
+
+
+@dataclass(frozen=True)
+class FilmFrames:
+    """The film over time: times_s (F,) and thickness_mm (F, n_samples), cumulative."""
+
+    times_s: np.ndarray
+    thickness_mm: np.ndarray
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """Every stage's value for one scene run, and the wall time per stage (clock)."""
+
+    scene: Scene
+    plan: Plan = field(repr=False)
+    robot: object = field(repr=False)
+    joint_path: object = field(repr=False)
+    trajectory: object = field(repr=False)
+    collisions: object = field(repr=False)
+    execution: object = field(repr=False)
+    samples: SurfaceSamples = field(repr=False)
+    coating: CoatingMap = field(repr=False)
+    film_frames: FilmFrames = field(repr=False)
+    clock: StageClock = field(repr=False)
+
+
+def robot_for(scene: Scene):
+    """The robot model of the scene. Only the shipped IRB 52 model is supported."""
+    from .robot.model import irb52
+
+    urdf = scene.robot.urdf
+    if urdf is not None:
+        if not Path(urdf).is_file():
+            raise ConfigError(f"{scene.source}: [robot] urdf = {str(urdf)!r}: file not found")
+        if Path(urdf).resolve() != SHIPPED_URDF:
+            raise ConfigError(
+                f"{scene.source}: [robot] urdf = {str(urdf)!r}: only the shipped robots/irb52/irb52.urdf is "
+                "supported (its limits and kinematics live in opl/robot/model.py)"
+            )
+    return irb52(scene.robot.base_position_mm)
+
+
+def _pose(position_mm: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    t = np.eye(4)
+    t[:3, :3] = rotation
+    t[:3, 3] = position_mm
+    return t
+
+
+def time_cost_matrix(robot, plan_: Plan) -> np.ndarray:
+    """(2n + 1)^2 node matrix of robot transition times (s): node 2i / 2i + 1 = start / end of the i-th
+    planned raster, node 2n = home; C[a, b] = rest-to-rest move from leaving at a to entering at b."""
+    from .robot.timing import transition_time_s
+
+    poses = []
+    for r in plan_.rasters:
+        first, last = r.best.strokes[0], r.best.strokes[-1]
+        poses += [_pose(first.positions_mm[0], first.rotations[0]), _pose(last.positions_mm[-1], last.rotations[-1])]
+    home = plan_.toolpath.segments[0]  # the approach starts at the home point with the first stroke's attitude
+    poses.append(_pose(home.positions_mm[0], home.rotations[0]))
+    n = len(poses)
+    cost = np.zeros((n, n))
+    for a in range(n):
+        for b in range(n):
+            if a != b and not (a < n - 1 and b < n - 1 and a // 2 == b // 2):
+                try:
+                    cost[a, b] = transition_time_s(robot, poses[a], poses[b])
+                except (KinematicsError, TimingError):
+                    cost[a, b] = 1e3  # an unreachable end: let the order avoid it, IK reports it later
+    return cost
+
+
+def resequence_by_time(robot, plan_: Plan) -> Plan:
+    """The plan with its patch order re-solved on robot transition times instead of distances."""
+    from dataclasses import replace
+
+    from .sequencing import sequence_patches
+
+    if len(plan_.rasters) < 2:
+        return plan_
+    cost = time_cost_matrix(robot, plan_)
+    endpoints = np.stack([np.stack([r.best.start_mm, r.best.end_mm]) for r in plan_.rasters])
+    p = plan_.scene.planning
+    seq = sequence_patches(endpoints, method=p.sequencing, cost=cost, home=np.asarray(p.home_mm, float),
+                           return_home=True, seed=p.seed)
+    ids = np.array([r.patch.index for r in plan_.rasters])
+    order = PatchOrder(ids[np.asarray(seq.order)], np.asarray(seq.reversed, dtype=bool), float(seq.total_cost),
+                       tuple(seq.transition_costs), seq.method, "time")
+    by_patch = {r.patch.index: r for r in plan_.rasters}
+    meta = dict(plan_.toolpath.meta, sequence_cost=order.total_cost, sequence_cost_kind="time")
+    toolpath = build_toolpath(by_patch, order, p.home_mm, p.approach_mm, meta)
+    return replace(plan_, order=order, toolpath=toolpath)
+
+
+def film_over_time(gun, samples: SurfaceSamples, record: SprayRecord, frames: int, progress, mesh) -> tuple[
+        CoatingMap, FilmFrames]:
+    """The final coating and cumulative film snapshots at `frames` times, by integrating the record in
+    consecutive slices (each slice shares its end sample with the next, so nothing is counted twice)."""
+    t = record.times_s
+    cuts = np.unique(np.linspace(0, len(t) - 1, frames + 1).round().astype(int))
+    film = np.zeros(len(samples.points_mm))
+    snaps, times = [np.zeros_like(film)], [float(t[0])]
+    poses = rays = 0
+    for k, (a, b) in enumerate(zip(cuts[:-1], cuts[1:])):
+        on = record.gun_on[a:b + 1].copy()
+        on[-1] = False  # the last sample's interval belongs to the next slice
+        if on.any():
+            part = SprayRecord(t[a:b + 1], record.apex_mm[a:b + 1], record.frames[a:b + 1], on)
+            got = simulate_coating(gun, samples, part, occluder_mesh=mesh)
+            film = film + got.thickness_mm
+            poses += got.quadrature_poses
+            rays += got.rays_cast
+        snaps.append(film.copy())
+        times.append(float(t[b]))
+        progress((k + 1) / (len(cuts) - 1))
+    sprayed = gun.flux_mm3_s() * record.gun_on_time_s
+    deposited = float(np.dot(film, samples.areas_mm2))
+    coating = CoatingMap(film, samples, sprayed, deposited, deposited / sprayed if sprayed > 0 else float("nan"),
+                         record.gun_on_time_s, poses, rays)
+    return coating, FilmFrames(np.array(times), np.array(snaps))
+
+
+def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FILM_FRAMES) -> RunResult:
+    """Plan, time, execute and coat the scene's part (module docstring)."""
+    from .robot.collision import check_collisions
+    from .robot.execution import execute
+    from .robot.kinematics import solve_toolpath
+    from .robot.timing import time_joint_path
+
+    clock = StageClock()
+    robot = robot_for(scene)
+    with stage("plan", clock, show_progress) as progress:
+        planned = plan(scene)
+        if scene.planning.sequencing_cost == "time":
+            planned = resequence_by_time(robot, planned)
+        progress(1.0)
+    mesh = planned.part.mesh
+    with stage("kinematics", clock, show_progress) as progress:
+        joint_path = solve_toolpath(robot, planned.toolpath)
+        progress(1.0)
+    with stage("timing", clock, show_progress) as progress:
+        trajectory = time_joint_path(robot, joint_path)
+        progress(1.0)
+    with stage("collision", clock, show_progress) as progress:
+        collisions = check_collisions(robot, trajectory.time_s, trajectory.q, part_mesh=mesh,
+                                      stride=COLLISION_STRIDE)
+        progress(1.0)
+    with stage("execution", clock, show_progress) as progress:
+        log = execute(robot, trajectory, part_mesh=mesh)
+        progress(1.0)
+    with stage("coating", clock, show_progress) as progress:
+        samples = sample_surface(mesh, max_edge_for_gun(scene.gun))
+        record = SprayRecord.from_execution_log(log)
+        coating, frames = film_over_time(scene.gun, samples, record, film_frames, progress,
+                                         (np.asarray(mesh.vertices), np.asarray(mesh.faces)))
+    return RunResult(scene, planned, robot, joint_path, trajectory, collisions, log, samples, coating, frames, clock)
