@@ -70,6 +70,8 @@ MAX_FLOATS = 20_000_000
 #: Samples per culling-tree leaf, and children per node.
 LEAF_SIZE = 16
 BRANCHING = 8
+#: Consecutive poses walked down the culling tree together.
+GROUP_SIZE = 8
 #: Relative margin on the footprint's cone for culling (the rate is exactly zero beyond the cone).
 CONE_MARGIN = 1e-3
 #: A segment counts as blocked only if the hit is more than this far (mm) before the sample.
@@ -385,8 +387,8 @@ class _Level:
 class _SampleTree:
     """Samples in Morton order, padded to whole leaves of `leaf_size` (padding repeats the last sample and
     maps to the dummy id n); levels from the top (at most `branching` nodes) down to the leaves. Children of
-    node i at one level are nodes i*B .. i*B+B-1 at the next. Leaf samples are stored component-major,
-    points (3, leaves, L) and normals (3, leaves, L), so the hot loops run over long contiguous rows."""
+    node i at one level are nodes i*B .. i*B+B-1 at the next. Leaf samples: points (leaves, L, 3) and
+    normals (leaves, L, 3), moved into gun frames with batched 3 x 3 matrix products."""
 
     def __init__(self, samples: SurfaceSamples, leaf_size: int, branching: int):
         n = samples.count
@@ -395,8 +397,8 @@ class _SampleTree:
         pad = n_leaves * leaf_size - n
         idx = np.concatenate([order, np.full(pad, order[-1])])
         self.sample_id = np.concatenate([order, np.full(pad, n)]).reshape(n_leaves, leaf_size)
-        self.points = np.ascontiguousarray(samples.points_mm[idx].T).reshape(3, n_leaves, leaf_size)
-        self.normals = np.ascontiguousarray(samples.normals[idx].T).reshape(3, n_leaves, leaf_size)
+        self.points = samples.points_mm[idx].reshape(n_leaves, leaf_size, 3)
+        self.normals = samples.normals[idx].reshape(n_leaves, leaf_size, 3)
         self.leaf_size = leaf_size
         self.branching = branching
         levels = []
@@ -459,16 +461,16 @@ class EmbreeOccluder:
         RAY_END_MARGIN_MM before the target."""
         o = np.asarray(origins_mm, dtype=float) - self._origin
         d = np.asarray(targets_mm, dtype=float) - self._origin - o
-        length = np.linalg.norm(d, axis=1)
+        length = np.sqrt(np.einsum("ij,ij->i", d, d))
         far = length - RAY_END_MARGIN_MM
         out = np.zeros(len(o), dtype=bool)
         live = far > 0
-        if live.any():
+        if not live.all():
+            o, d, length, far = o[live], d[live], length[live], far[live]
+        if len(o):
+            d /= length[:, None]
             res = self._scene.run(
-                o[live].astype(np.float32),
-                (d[live] / length[live, None]).astype(np.float32),
-                dists=far[live].astype(np.float32),
-                query="OCCLUDED",
+                o.astype(np.float32), d.astype(np.float32), dists=far.astype(np.float32), query="OCCLUDED"
             )
             out[live] = np.asarray(res) != -1
         return out
@@ -622,6 +624,7 @@ class _Engine:
         self.ta, self.tb, self.elliptic = _cone_tans(gun)
         self.apex = np.ascontiguousarray(quad.apex_mm.T)
         self.f = np.ascontiguousarray(quad.frames.reshape(-1, 9).T)
+        self.apex_local = np.einsum("mi,mij->mj", quad.apex_mm, quad.frames)  # apex in its own frame
         self.occluder = occluder
         needs = np.zeros(samples.count + 1, dtype=bool)  # per sample (+ dummy): needs ray casts
         if occluder is not None:
@@ -642,6 +645,22 @@ class _Engine:
         run_last = np.minimum.accumulate(np.where(last, np.arange(m), m)[::-1])[::-1]
         self.key0 = run_start + ((np.arange(m) - run_start) // occlusion_stride) * occlusion_stride
         self.key1 = np.minimum(self.key0 + occlusion_stride, run_last)
+        # culling groups: GROUP_SIZE consecutive poses of one run, walked together down the tree
+        self.group_size = GROUP_SIZE
+        starts = np.flatnonzero(first | ((np.arange(m) - run_start) % GROUP_SIZE == 0))
+        self.group_start = starts
+        self.group_stop = np.append(starts[1:], m)
+        self.group_mid = (self.group_start + self.group_stop - 1) // 2
+        if m:
+            g = np.repeat(np.arange(len(starts)), self.group_stop - self.group_start)
+            mid = self.group_mid[g]
+            shift = np.linalg.norm(quad.apex_mm - quad.apex_mm[mid], axis=1)
+            cos_turn = (np.einsum("kij,kij->k", quad.frames, quad.frames[mid]) - 1.0) / 2.0
+            turn = np.arccos(np.clip(cos_turn, -1.0, 1.0))
+            self.group_shift = np.maximum.reduceat(shift, starts) * (1 + 1e-9) + 1e-9
+            self.group_turn = np.maximum.reduceat(turn, starts) * (1 + 1e-9) + 1e-12
+        else:
+            self.group_shift = self.group_turn = np.zeros(0)
 
     def _to_gun(self, pose, x, y, z, offset: bool):
         """Gun-frame components of world vectors (x, y, z arrays shaped (q, ...)), for poses (q,); with
@@ -665,15 +684,19 @@ class _Engine:
 
     # ---- culling ------------------------------------------------------------------------------------
 
-    def _node_test(self, level: _Level, pose: np.ndarray, node: np.ndarray) -> np.ndarray:
-        """Conservative: may the (pose, node) pairs hold a sample that gets paint?"""
+    def _node_test(
+        self, level: _Level, pose: np.ndarray, node: np.ndarray, shift=0.0, turn=0.0
+    ) -> np.ndarray:
+        """Conservative: may the (pose, node) pairs hold a sample that gets paint? With shift (mm) and turn
+        (rad), per pair: for any pose whose apex is within `shift` of this pose's and whose frame is
+        within `turn` of its frame (the sphere is grown by shift + turn x its distance from the apex)."""
         c = level.center[:, node]
         (dx, dy, dz), (lx, ly, lz) = self._to_gun(pose, c[0], c[1], c[2], offset=True)
-        r = level.radius[node]
+        dist = np.sqrt(dx * dx + dy * dy + dz * dz)
+        r = level.radius[node] + shift + turn * dist
         h = lz + r
         inside = (h > 0) & self._inside(np.maximum(np.abs(lx) - r, 0.0), np.maximum(np.abs(ly) - r, 0.0), h)
         # normal cone: every member faces away if angle(mean, apex - c) exceeds spread + 90 deg (margin r)
-        dist = np.sqrt(dx * dx + dy * dy + dz * dz)
         nrm = level.normal[:, node]
         cos_phi = -(nrm[0] * dx + nrm[1] * dy + nrm[2] * dz) / np.where(dist > 0, dist, 1.0)
         sin_phi = np.sqrt(np.clip(1.0 - cos_phi**2, 0.0, None))
@@ -681,29 +704,41 @@ class _Engine:
         away = (cos_phi < cs) & (dist * (cos_phi * cs + sin_phi * ss) + r < 0)
         return inside & ~away
 
-    def _leaf_pairs(self, poses: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-        """(pose, leaf) pairs that survive the tree walk, in slices of at most batch_pairs / L pairs; the
-        poses are split in halves while a level would hold more than max_pairs pairs."""
+    def _leaf_pairs(self, groups: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(pose, leaf) pairs that survive the tree walk for the given pose groups, in slices of at most
+        batch_pairs / L pairs. The walk runs per group (its middle pose, the sphere grown by the group's
+        spread) down to the leaves, then per pose on the leaves; the groups are split in halves while a
+        level would hold more than max_pairs / L pairs."""
         b = self.tree.branching
         limit = max(1, self.max_pairs // self.tree.leaf_size)
         batch = max(1, self.batch_pairs // self.tree.leaf_size)
         top = len(self.tree.levels[0].radius)
-        pose = np.repeat(poses, top)
-        node = np.tile(np.arange(top), len(poses))
+        group = np.repeat(groups, top)
+        node = np.tile(np.arange(top), len(groups))
         for depth, level in enumerate(self.tree.levels):
-            keep = self._node_test(level, pose, node)
-            pose, node = pose[keep], node[keep]
+            keep = self._node_test(
+                level, self.group_mid[group], node, self.group_shift[group], self.group_turn[group]
+            )
+            group, node = group[keep], node[keep]
+            size = len(node) * (self.group_size if depth + 1 == len(self.tree.levels) else b)
+            if size > limit and len(groups) > 1:
+                half = len(groups) // 2
+                return self._leaf_pairs(groups[:half]) + self._leaf_pairs(groups[half:])
             if depth + 1 == len(self.tree.levels):
                 break
-            if len(node) * b > 4 * limit and len(poses) > 1:
-                half = len(poses) // 2
-                return self._leaf_pairs(poses[:half]) + self._leaf_pairs(poses[half:])
             count = len(self.tree.levels[depth + 1].radius)
             child = (node[:, None] * b + np.arange(b)).ravel()
-            pose = np.repeat(pose, b)
+            group = np.repeat(group, b)
             ok = child < count
-            pose, node = pose[ok], child[ok]
-        return [(pose[a : a + batch], node[a : a + batch]) for a in range(0, len(node), batch)]
+            group, node = group[ok], child[ok]
+        # per pose on the leaves
+        counts = self.group_stop[group] - self.group_start[group]
+        first = np.cumsum(counts) - counts
+        pose = np.repeat(self.group_start[group] - first, counts) + np.arange(counts.sum())
+        leaf = np.repeat(node, counts)
+        keep = self._node_test(self.tree.levels[-1], pose, leaf)
+        pose, leaf = pose[keep], leaf[keep]
+        return [(pose[a : a + batch], leaf[a : a + batch]) for a in range(0, len(leaf), batch)]
 
     # ---- deposition --------------------------------------------------------------------------------
 
@@ -711,22 +746,21 @@ class _Engine:
         """Add the film of the (pose, leaf) pairs: exact cull in the gun frame, then one deposition_rate
         call on the surviving (pose, sample) pairs, each in its own gun frame (apex 0, identity frame)."""
         tree = self.tree
-        p = tree.points[:, leaf]  # (3, q, L)
-        n = tree.normals[:, leaf]
-        (rx, ry, rz), (lx, ly, lz) = self._to_gun(pose, p[0], p[1], p[2], offset=True)
-        keep = (lz > 0) & self._inside(lx, ly, lz) & (n[0] * rx + n[1] * ry + n[2] * rz < 0)
+        q, size = len(leaf), tree.leaf_size
+        frame = self.quad.frames[pose]
+        local = np.matmul(tree.points[leaf], frame).reshape(q, 3 * size)
+        local -= np.tile(self.apex_local[pose], (1, size))
+        local = local.reshape(q, size, 3)
+        normal = np.matmul(tree.normals[leaf], frame)
+        x, y, h = local[..., 0], local[..., 1], local[..., 2]
+        facing = x * normal[..., 0] + y * normal[..., 1] + h * normal[..., 2] < 0
+        keep = (h > 0) & self._inside(x, y, h) & facing
         idx = np.flatnonzero(keep)
         if len(idx) == 0:
             return
-        _, nl = self._to_gun(pose, n[0], n[1], n[2], offset=False)
-        pts = np.empty((len(idx), 3))
-        nrm = np.empty((len(idx), 3))
-        for i in range(3):
-            pts[:, i] = (lx, ly, lz)[i].ravel()[idx]
-            nrm[:, i] = nl[i].ravel()[idx]
-        pose_k = pose[idx // tree.leaf_size]
+        pose_k = pose[idx // size]
         sid = tree.sample_id[leaf].ravel()[idx]
-        rate = deposition_rate(self.gun, np.zeros(3), np.eye(3), pts, nrm)
+        rate = deposition_rate(self.gun, np.zeros(3), np.eye(3), local.reshape(-1, 3)[idx], normal.reshape(-1, 3)[idx])
         if self.occluder is not None:
             ray = np.flatnonzero(self.needs_ray[sid] & (rate > 0))
             if len(ray):
@@ -752,15 +786,15 @@ class _Engine:
             v0[differ] = self._cast(pose[differ], sid[differ])
         return v0
 
-    def run(self, progress: Progress | None, pose_chunk: int) -> None:
-        m = self.quad.count
-        for a in range(0, m, pose_chunk):
-            poses = np.arange(a, min(a + pose_chunk, m))
-            for pose, leaf in self._leaf_pairs(poses):
+    def run(self, progress: Progress | None, group_chunk: int) -> None:
+        n_groups = len(self.group_start)
+        for a in range(0, n_groups, group_chunk):
+            groups = np.arange(a, min(a + group_chunk, n_groups))
+            for pose, leaf in self._leaf_pairs(groups):
                 if len(leaf):
                     self._deposit(pose, leaf)
             if progress is not None:
-                progress(min(a + pose_chunk, m) / m)
+                progress(float(self.group_stop[groups[-1]]) / self.quad.count)
 
 
 def simulate_coating(
@@ -813,9 +847,9 @@ def simulate_coating(
             occluder = make_occluder(verts, faces, occlusion)
     engine = _Engine(gun, samples, quad, occluder, unoccludable, stride, max_floats)
     top = len(engine.tree.levels[0].radius)
-    pose_chunk = max(1, min(4096, engine.max_pairs // max(top * BRANCHING, 1)))
+    group_chunk = max(1, min(1024, engine.max_pairs // (engine.tree.leaf_size * top * BRANCHING)))
     try:
-        engine.run(progress, pose_chunk)
+        engine.run(progress, group_chunk)
     finally:
         if occluder is not None:
             occluder.close()
