@@ -180,3 +180,44 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
         coating, frames = film_over_time(scene.gun, samples, record, film_frames, progress,
                                          (np.asarray(mesh.vertices), np.asarray(mesh.faces)))
     return RunResult(scene, planned, robot, joint_path, trajectory, collisions, log, samples, coating, frames, clock)
+
+
+@dataclass(frozen=True)
+class ReplayResult:
+    """A replayed joint program (`opl play`): its scene's part, the execution and the film."""
+
+    scene: Scene
+    part: object = field(repr=False)
+    robot: object = field(repr=False)
+    trajectory: object = field(repr=False)
+    collisions: object = field(repr=False)
+    execution: object = field(repr=False)
+    samples: SurfaceSamples = field(repr=False)
+    coating: CoatingMap = field(repr=False)
+    film_frames: FilmFrames = field(repr=False)
+    clock: StageClock = field(repr=False)
+
+
+def replay(scene: Scene, trajectory, robot, *, show_progress: bool = True,
+           film_frames: int = FILM_FRAMES) -> ReplayResult:
+    """Execute a given JointTrajectory (e.g. a user-edited CSV) on the scene's part and coat it."""
+    from .part import load_part
+    from .robot.collision import check_collisions
+    from .robot.execution import execute
+
+    clock = StageClock()
+    with stage("part", clock, show_progress) as progress:
+        part = load_part(scene)
+        progress(1.0)
+    mesh = part.mesh
+    with stage("collision", clock, show_progress) as progress:
+        collisions = check_collisions(robot, trajectory.time_s, trajectory.q, part_mesh=mesh, stride=COLLISION_STRIDE)
+        progress(1.0)
+    with stage("execution", clock, show_progress) as progress:
+        log = execute(robot, trajectory, part_mesh=mesh)
+        progress(1.0)
+    with stage("coating", clock, show_progress) as progress:
+        samples = sample_surface(mesh, max_edge_for_gun(scene.gun))
+        coating, frames = film_over_time(scene.gun, samples, SprayRecord.from_execution_log(log), film_frames,
+                                         progress, (np.asarray(mesh.vertices), np.asarray(mesh.faces)))
+    return ReplayResult(scene, part, robot, trajectory, collisions, log, samples, coating, frames, clock)

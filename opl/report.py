@@ -97,7 +97,6 @@ def build_report(result) -> dict:
         })
     painted = plan.part.paint_mask
     covered = covered_face_mask(result)
-    contacts = result.collisions.contacts
     report = {
         "scene": scene.name,
         "source": scene.source,
@@ -108,12 +107,7 @@ def build_report(result) -> dict:
         "path_length_mm": _f(path_length_mm(traj.tcp_position_mm)),
         "spray_length_mm": _f(lengths.get("stroke", 0.0)),
         "spacing": plan.spacing.as_dict(),
-        "paint": {
-            "sprayed_mm3": _f(coating.sprayed_mm3),
-            "deposited_mm3": _f(coating.deposited_mm3),
-            "overspray_mm3": _f(coating.sprayed_mm3 - coating.deposited_mm3),
-            "transfer_efficiency": _f(coating.transfer_efficiency),
-        },
+        "paint": _paint_section(coating),
         "thickness": thickness_section(coating, painted, target, tol),
         "thickness_covered": thickness_section(coating, covered, target, tol),
         "faces": {
@@ -136,13 +130,7 @@ def build_report(result) -> dict:
             "transition_length_mm": _f(lengths.get("transition", 0.0)),
             "turn_length_mm": _f(lengths.get("turn", 0.0)),
         },
-        "tracking_error": {
-            "max_mm": _f(log.max_tracking_error_mm),
-            "rms_mm": _f(log.rms_tracking_error_mm),
-            "gun_on_max_mm": _f(log.max_tracking_error_gun_on_mm),
-            "gun_on_rms_mm": _f(log.rms_tracking_error_gun_on_mm),
-            "physics_rate_hz": _f(log.physics_rate_hz),
-        },
+        "tracking_error": _tracking_section(log),
         "joints": joint_section(result.robot, traj),
         "unreachable_strokes": [
             {"patch": int(u.patch), "stroke": int(u.stroke), "reason": u.message}
@@ -154,23 +142,72 @@ def build_report(result) -> dict:
              "limiting": s.limiting, "message": s.message}
             for s in traj.shortfalls
         ],
-        "collisions": {
-            "margin_mm": _f(result.collisions.margin_mm),
-            "checked_samples": int(len(result.collisions.checked_samples)),
-            "summary": result.collisions.summary(),
-            "count": len(contacts),
-            "min_distance_mm": _f(result.collisions.min_distance_mm) if contacts else None,
-            "contacts": [
-                {"time_s": _f(c.time_s), "link": c.link, "obstacle": c.obstacle, "distance_mm": _f(c.distance_mm)}
-                for c in contacts[:MAX_LISTED_CONTACTS]
-            ],
-        },
+        "collisions": _collision_section(result.collisions),
         "samples": {"count": int(len(coating.thickness_mm)), "max_edge_mm": _f(result.samples.max_edge_mm)},
     }
-    wall = result.clock.total_s
-    report["timing_s"] = {
-        "stages": {k: round(v, 3) for k, v in result.clock.seconds.items()},
-        "total": round(wall, 3),
-        "cycle_to_wall_ratio": round(traj.duration_s / wall, 2) if wall > 0 else None,
-    }
+    report["timing_s"] = _timing_section(result.clock, traj.duration_s)
     return report
+
+
+def _collision_section(collisions) -> dict:
+    contacts = collisions.contacts
+    return {
+        "margin_mm": _f(collisions.margin_mm),
+        "checked_samples": int(len(collisions.checked_samples)),
+        "summary": collisions.summary(),
+        "count": len(contacts),
+        "min_distance_mm": _f(collisions.min_distance_mm) if contacts else None,
+        "contacts": [
+            {"time_s": _f(c.time_s), "link": c.link, "obstacle": c.obstacle, "distance_mm": _f(c.distance_mm)}
+            for c in contacts[:MAX_LISTED_CONTACTS]
+        ],
+    }
+
+
+def _tracking_section(log) -> dict:
+    return {
+        "max_mm": _f(log.max_tracking_error_mm),
+        "rms_mm": _f(log.rms_tracking_error_mm),
+        "gun_on_max_mm": _f(log.max_tracking_error_gun_on_mm),
+        "gun_on_rms_mm": _f(log.rms_tracking_error_gun_on_mm),
+        "physics_rate_hz": _f(log.physics_rate_hz),
+    }
+
+
+def _paint_section(coating) -> dict:
+    return {
+        "sprayed_mm3": _f(coating.sprayed_mm3),
+        "deposited_mm3": _f(coating.deposited_mm3),
+        "overspray_mm3": _f(coating.sprayed_mm3 - coating.deposited_mm3),
+        "transfer_efficiency": _f(coating.transfer_efficiency),
+    }
+
+
+def _timing_section(clock, cycle_s: float) -> dict:
+    wall = clock.total_s
+    return {
+        "stages": {k: round(v, 3) for k, v in clock.seconds.items()},
+        "total": round(wall, 3),
+        "cycle_to_wall_ratio": round(cycle_s / wall, 2) if wall > 0 else None,
+    }
+
+
+def build_replay_report(result, csv_path: str) -> dict:
+    """report.json of `opl play`: the replayed program's figures (no plan)."""
+    scene, traj, coating = result.scene, result.trajectory, result.coating
+    return {
+        "scene": scene.name,
+        "source": scene.source,
+        "program": str(csv_path),
+        "cycle_time_s": _f(traj.duration_s),
+        "gun_on_time_s": _f(coating.gun_on_time_s),
+        "path_length_mm": _f(path_length_mm(traj.tcp_position_mm)),
+        "paint": _paint_section(coating),
+        "thickness": thickness_section(coating, result.part.paint_mask, scene.coating.target_mm,
+                                       scene.coating.tolerance),
+        "tracking_error": _tracking_section(result.execution),
+        "joints": joint_section(result.robot, traj),
+        "collisions": _collision_section(result.collisions),
+        "samples": {"count": int(len(coating.thickness_mm)), "max_edge_mm": _f(result.samples.max_edge_mm)},
+        "timing_s": _timing_section(result.clock, traj.duration_s),
+    }
