@@ -38,13 +38,18 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .deposition import deposition_rate
-from .errors import ConfigError, GeometryError, PlanningError
+from .errors import ConfigError, GeometryError
 from .gun import GunModel, gun_preset
 from .spacing import periodic_spacing
 from .toolpath import Segment
 
 DIHEDRAL_RANGE_DEG = (60.0, 150.0)
 EDGE = 0  # the face index of an edge stroke
+#: The strategies `run_strategies` compares, in order. vertical_patch: gun normal to each face, the last
+#: stroke half a spacing from the edge (a patch raster); vertical: the same with that distance tuned;
+#: bisector: plus one edge stroke on the bisector (edge offset and its standoff tuned); variable_tilt: the
+#: paper's zones (tilt ramping to the bisector near the edge), standoffs and first offset optimised;
+#: variable_tilt_opt: the zone lengths (tilt profile) and the corner strokes' speeds optimised as well.
 STRATEGIES = ("vertical_patch", "vertical", "bisector", "variable_tilt", "variable_tilt_opt")
 
 
@@ -202,7 +207,20 @@ class CornerStudy:
     standoff_bounds_mm: tuple[float, float] = (150.0, 250.0)
     tolerance: float = 0.10
     speed_bounds_mm_s: tuple[float, float] = (1.0, 1e9)
-    _cache: dict = field(default_factory=dict, compare=False, repr=False)
+    _cache: dict = field(default_factory=dict, init=False, compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        for key in ("target_mm", "spacing_mm", "speed_mm_s", "standoff_mm", "band_mm", "step_mm", "ramp_mm",
+                    "constant_mm"):
+            value = getattr(self, key)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ConfigError(f"corner study {key} = {value!r} must be a finite number > 0")
+        if not (0.0 < self.tolerance < 1.0):
+            raise ConfigError(f"corner study tolerance = {self.tolerance!r} must be in (0, 1)")
+        for key in ("standoff_bounds_mm", "speed_bounds_mm_s"):
+            lo, hi = getattr(self, key)
+            if not (0.0 < lo < hi):
+                raise ConfigError(f"corner study {key} = {(lo, hi)!r} must satisfy 0 < min < max")
 
     @property
     def u_mm(self) -> np.ndarray:
@@ -332,10 +350,7 @@ def measure(study: CornerStudy, strokes) -> CornerMetrics:
     k = len(study.u_mm)
     flux = study.gun.flux_mm3_s()
     deposited = float(np.sum(film) * study.step_mm * 1000.0)
-    lost = 0.0
-    for s in strokes:
-        if s.face == EDGE or s.offset_mm < study.band_mm + study.raster_reach_mm:
-            lost += flux * 1000.0 / s.speed_mm_s * (1.0 - landed_fraction(study.gun, study.corner, s))
+    lost = sum(flux * 1000.0 / s.speed_mm_s * (1.0 - landed_fraction(study.gun, study.corner, s)) for s in strokes)
     sprayed = deposited + lost
     return CornerMetrics(
         within_fraction=float(np.mean(np.abs(rel - 1.0) <= study.tolerance)),

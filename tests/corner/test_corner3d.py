@@ -227,3 +227,15 @@ def test_optimised_edge_strokes_are_the_optimised_strategy(beta_90):
         sorted((s.face, round(s.offset_mm, 6), round(s.speed_mm_s, 3)) for s in es.strokes)
     lo, hi = study.speed_mm_s / 3, study.speed_mm_s * 3
     assert all(lo - 1e-6 <= seg.speed_mm_s <= hi + 1e-6 for seg in es.segments)
+
+
+def test_study_rejects_bad_fields_and_replace_keeps_samples_fresh():
+    study = make_study("gasparetto2010", 90.0)
+    with pytest.raises(ConfigError, match="band_mm"):
+        make_study("gasparetto2010", 90.0, band_mm=-1.0)
+    with pytest.raises(ConfigError, match="tolerance"):
+        make_study("gasparetto2010", 90.0, tolerance=1.5)
+    assert len(study.samples()[0]) == 600
+    from dataclasses import replace
+
+    assert len(replace(study, band_mm=100.0).samples()[0]) == 200
