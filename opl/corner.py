@@ -41,6 +41,12 @@ What the paper leaves open and this module decides (each choice is a field of `P
 - Speeds. The paper says speeds could be optimised but reports heights only; its code uses 323.2 mm/s in
   the vertical zone and 363.2 mm/s in the ramp (no code is printed for the constant zone). Here one speed,
   323.2 mm/s, serves every piece unless `tilt_speed_mm_s` says otherwise.
+- Formula over code. The paper's code computes sin(beta) from x instead of x - z and uses A = 0.001 (no
+  unit); the text's formulas are followed. Its case split of T_S2 (whether the vertical zone reaches S2)
+  is automatic here: every piece is summed, and one that cannot reach a point adds nothing.
+- Deviation. The paper gives neither the grid nor the units of its E = 29.4667; here E is the trapezoid
+  integral on `PaperCornerCase.grid` (see `grid_text`), film in um, so E is in um^2 mm^2, and the plain
+  grid sum and the rms are reported beside it. The two numbers cannot be compared directly.
 """
 
 from __future__ import annotations
