@@ -617,8 +617,8 @@ def order_strokes(strokes: list[Stroke], pattern: str, plane_normal: np.ndarray,
 
 
 def directions(tri_st: np.ndarray, areas: np.ndarray, step_rad: float) -> list[float]:
-    """Stroke angles in [0, pi): the projected patch's principal axes, then a sweep at step_rad (angles
-    within 1 degree of one already listed are skipped)."""
+    """Stroke angles in [0, pi): a sweep at step_rad, then the projected patch's principal axes unless
+    the sweep already has an angle within 1 degree of them."""
     c = tri_st.mean(axis=1)
     mu = np.average(c, axis=0, weights=areas)
     cov = np.cov((c - mu).T, aweights=areas) if len(c) > 1 else np.eye(2)
@@ -626,8 +626,7 @@ def directions(tri_st: np.ndarray, areas: np.ndarray, step_rad: float) -> list[f
     major = float(math.atan2(evecs[1, -1], evecs[0, -1]) % math.pi)
     if math.pi - major < 1e-9:
         major = 0.0
-    cand = [major, (major + math.pi / 2) % math.pi]
-    cand += list(np.arange(0.0, math.pi - 1e-9, step_rad))
+    cand = list(np.arange(0.0, math.pi - 1e-9, step_rad)) + [major, (major + math.pi / 2) % math.pi]
     out = []
     for a in cand:
         if all(min(abs(a - b), math.pi - abs(a - b)) > math.radians(1.0) for b in out):
