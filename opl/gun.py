@@ -144,14 +144,16 @@ class ParabolicGun:
 GunModel = EllipticalBetaGun | ParabolicGun
 
 #: Named guns. `gasparetto2010`: the paper's double-beta parameters (MODELS.md section 2).
-#: `paper_corner`: the paper's corner gun (section 6): growth 0.1 (R^2 - r^2) um/s with r in mm, i.e.
-#: A = 1e-4 mm/s per mm^2, H0 = 200 mm, phi = 28 deg.
+#: `paper_corner`: the paper's corner gun (section 6), H0 = 200 mm, phi = 28 deg. The paper prints the growth
+#: as 0.1 (R^2 - r^2) um/s, but its own figures (Td = 8 um at spacing 60.8 mm and 323.2 mm/s) only agree
+#: for A = 1.617e-5 mm/s per mm^2 (0.01617 (R^2 - r^2) um/s with r in mm): the value used here
+#: (see opl/corner.py and the README).
 GUN_PRESETS: dict[str, GunModel] = {
     "gasparetto2010": EllipticalBetaGun(
         qu_mm_s=2.232, a_mm=121.99, b_mm=46.57, b1=2.47, b2=4.72, standoff_mm=200.0, name="gasparetto2010"
     ),
     "paper_corner": ParabolicGun(
-        A_mm_s_per_mm2=1e-4, standoff_mm=200.0, cone_angle_rad=math.radians(28.0), name="paper_corner"
+        A_mm_s_per_mm2=1.617e-5, standoff_mm=200.0, cone_angle_rad=math.radians(28.0), name="paper_corner"
     ),
 }
 
