@@ -150,6 +150,8 @@ def test_every_planning_key_is_documented():
             sc.parse_scene(tomllib.load(fh), "chair.toml", SCENES)
     finally:
         sc._Table = orig
-    missing = sorted(f"[{t}] {k}" for t, keys in seen.items() for k in keys if f"`{k}`" not in text)
+    tables = set(seen)
+    missing = sorted(f"[{t}] {k}" for t, keys in seen.items() for k in keys
+                     if f"`{k}`" not in text and (f"{t}.{k}" if t else k) not in tables)
     assert not missing, missing
     assert np.all([f"[{t}]" in text for t in seen if t])
