@@ -5,42 +5,50 @@ as the simulated arm actually moved it: times (k,) s, apex positions (k, 3) mm, 
 footprint long axis x, short axis y, spray direction z) and gun_on (k,) bool. The trigger state is held
 from one record sample to the next: interval [t_i, t_i+1] sprays iff gun_on[i].
 
-Film at sample s: T_s = sum over sprayed time of rate(pose(t), s) dt, with the rate law of
+Film at sample s: T_s = integral over the sprayed time of rate(pose(t), s) dt, with the rate law of
 `opl.deposition.deposition_rate` (flux-conserving transfer from the reference plane to any surface), and
-zero while the segment from the apex to s is blocked by the part.
+zero while the segment from the apex to s is blocked by the part. Paint balance: sprayed = flux x gun-on
+time, deposited = sum of film x area, transfer efficiency = deposited / sprayed.
 
 Time quadrature (`spray_quadrature`). Poses between record samples are interpolated, positions linearly
 and orientations by slerp. Every sprayed interval is cut into sub-steps whose footprint motion
-(|dp| + rotation angle x the footprint's distance from the apex) is at most step = step_fraction x the
+(|dp| + rotation angle x the apex-to-footprint-rim distance) is at most step = step_fraction x the
 footprint's short semi-axis; consecutive short sub-steps (a dense record, e.g. a 250 Hz simulation log)
-are merged until their motion adds up to the step. Each resulting group is evaluated once, at its
-time-averaged pose (mean position; chordal mean of the frames), with its duration as the weight: a
-one-point rule that is exact for linear variation within the group whatever the speed profile (dwells
-included), so its error is second order in the step. With the default step_fraction 0.1 (4.7 mm for the
-default gun) halving the step changes no sample's film by more than 0.1 % of the peak film on the test
-strokes (`tests/coating`); the 1 % claim is tested.
+are merged while their motion adds up to at most the step. Each group is evaluated once, at its
+time-averaged pose (mean position, chordal mean of the frames), weighted by its duration: a one-point rule
+exact for linear variation within the group whatever the speed profile (dwells included), so its error is
+second order in the step. Default step_fraction 0.1 (4.7 mm for the default gun); the parabolic gun,
+whose footprint has a kink at the rim, gets 0.05. Measured on raster tests (tests/coating), halving the
+step changes no sample's film by more than 3e-4 of the peak film (1e-3 relative where the film exceeds
+5 % of the peak) for the double-beta gun, and 5e-4 (2e-3) for the parabolic gun.
 
-Culling. Samples are ordered along a Morton curve (inside six normal-direction classes) and grouped in a
-tree: leaves of `LEAF_SIZE` consecutive samples, each node with a bounding sphere and a normal cone. For a
-chunk of poses the tree is walked level by level, all poses at once, dropping (pose, node) pairs whose
-sphere misses the footprint's cone (with a small margin) or whose samples all face away from the apex.
-Surviving leaves give (pose, sample) pairs; these are moved into their pose's gun frame, culled exactly
-(behind the gun, outside the cone, facing away), and the rest are evaluated with one call of
-`deposition_rate` in the gun frame (apex at the origin, identity frame): the law is invariant under rigid
-motion, so this equals the per-pose call. Work is done in batches of at most `max_floats` floats.
+Culling. Samples are sorted along a Morton curve inside six normal-direction classes and grouped into a
+tree: leaves of LEAF_SIZE consecutive samples, BRANCHING children per node, each node with a bounding
+sphere and a normal cone. GROUP_SIZE consecutive poses walk the tree together (their middle pose, the
+spheres grown by the group's apex spread and rotation), dropping nodes that miss the footprint's cone
+(elliptic, with a CONE_MARGIN margin; rectangular for an unknown gun type) or whose samples all face
+away; the surviving leaves are then tested per pose. Their (pose, sample) pairs are moved into the pose's
+gun frame with batched 3 x 3 products, culled exactly (behind the gun, outside the cone, facing away), and
+the rest go to one `deposition_rate` call per batch, in the gun frame (apex at the origin, identity
+frame): the law is invariant under rigid motion, so this equals the per-pose call (the tests compare with
+a per-pose loop to 1e-12). Batches hold about _BATCH_PAIRS pairs (cache-sized); the tree walk splits its
+pose groups so that no level holds more than max_floats / 40 pairs.
 
-Occlusion. A sample on a face whose plane has the whole occluding mesh behind it (a face on the convex
-hull) cannot be occluded (the open segment from a gun in front of the plane lies strictly in front of
-it); this removes all ray casts on flat and convex parts. For the rest, the segment apex -> sample is
-tested with Embree's occlusion query (`embreex`, the engine behind `trimesh.ray.ray_pyembree`) limited to
-the segment's length minus 0.05 mm. Measured on 2 cores (tools/bench_coating.py): Embree occlusion query
-~2.7 M rays/s, trimesh `intersects_first` + own hit distance ~1.6 M rays/s, PyBullet `rayTestBatch`
-~0.5 M rays/s (and capped at 16383 rays a call); so Embree is the default and PyBullet the fallback when
-embreex is missing. Visibility is taken at key poses every `occlusion_step_mm` of tool motion within a
-painted run; a sample visible (or hidden) at both ends of a key interval is taken as visible (hidden)
-throughout, and where the ends disagree (a shadow edge passes) every pose in between is cast exactly.
-The only approximation left is an occluder whose shadow passes a sample entirely between two key poses
-(23 mm of motion by default); the tests compare against casting at every pose.
+Occlusion. A sample on a face whose plane has the whole occluding mesh on or behind it (a face on the
+convex hull) cannot be occluded: the open segment from a gun in front of the plane lies strictly in front
+of it. That removes every ray on flat and convex parts. For the other samples the segment apex -> sample,
+shortened by RAY_END_MARGIN_MM, is tested with Embree's occlusion query with a segment length (`embreex`,
+the Embree binding that `trimesh.ray.ray_pyembree` wraps). Measured with tools/bench_coating.py on a
+7600-triangle seat, 200 k segments, one core: Embree occlusion query 4.0 M rays/s; trimesh
+`intersects_first` plus the hit distance from the hit triangle's plane 1.3-1.6 M rays/s; PyBullet
+`rayTestBatch` 0.24-0.32 M rays/s (numThreads=2 does not help, and a call takes at most 16383 rays);
+the three agree on all but 5e-6 of the segments (grazing ones). So Embree is the default and PyBullet the
+fallback without embreex. Visibility is cast at key poses at most `occlusion_step_mm` of tool motion apart (half
+the footprint's short semi-axis by default) within a painted run; a sample visible (hidden) from both key
+poses around a pose is taken as visible (hidden) from it, and where the two disagree (a shadow edge passes)
+the pose itself is cast. The only approximation left is a shadow that crosses a sample and leaves again
+between two key poses; measured against a ray for every (pose, sample): identical film on the tests'
+plate scene, 1e-8 of the peak film on the bench's seat, with 40 % of the rays.
 """
 
 from __future__ import annotations
@@ -128,7 +136,7 @@ class SprayRecord:
         if k:
             err = np.abs(np.einsum("kji,kjl->kil", r, r) - np.eye(3)).max(axis=(1, 2))
             det = np.linalg.det(r)
-            bad = np.flatnonzero((err > 1e-6) | (det <= 0))
+            bad = np.flatnonzero((err > 1e-4) | (det <= 0))
             if len(bad):
                 raise GeometryError(
                     f"spray record frames[{bad[0]}] is not a rotation (|R^T R - I| = {err[bad[0]]:.2e}, "
@@ -387,8 +395,8 @@ class _Level:
 class _SampleTree:
     """Samples in Morton order, padded to whole leaves of `leaf_size` (padding repeats the last sample and
     maps to the dummy id n); levels from the top (at most `branching` nodes) down to the leaves. Children of
-    node i at one level are nodes i*B .. i*B+B-1 at the next. Leaf samples: points (leaves, L, 3) and
-    normals (leaves, L, 3), moved into gun frames with batched 3 x 3 matrix products."""
+    node i at one level are nodes i*B .. i*B+B-1 at the next. Leaf samples: points (leaves, 3, L) and
+    normals (leaves, 3, L), moved into gun frames with batched matrix products F^T (3, 3) @ (3, L)."""
 
     def __init__(self, samples: SurfaceSamples, leaf_size: int, branching: int):
         n = samples.count
@@ -397,8 +405,8 @@ class _SampleTree:
         pad = n_leaves * leaf_size - n
         idx = np.concatenate([order, np.full(pad, order[-1])])
         self.sample_id = np.concatenate([order, np.full(pad, n)]).reshape(n_leaves, leaf_size)
-        self.points = samples.points_mm[idx].reshape(n_leaves, leaf_size, 3)
-        self.normals = samples.normals[idx].reshape(n_leaves, leaf_size, 3)
+        self.points = np.ascontiguousarray(samples.points_mm[idx].reshape(n_leaves, leaf_size, 3).transpose(0, 2, 1))
+        self.normals = np.ascontiguousarray(samples.normals[idx].reshape(n_leaves, leaf_size, 3).transpose(0, 2, 1))
         self.leaf_size = leaf_size
         self.branching = branching
         levels = []
@@ -625,6 +633,7 @@ class _Engine:
         self.apex = np.ascontiguousarray(quad.apex_mm.T)
         self.f = np.ascontiguousarray(quad.frames.reshape(-1, 9).T)
         self.apex_local = np.einsum("mi,mij->mj", quad.apex_mm, quad.frames)  # apex in its own frame
+        self.frames_t = np.ascontiguousarray(quad.frames.transpose(0, 2, 1))
         self.occluder = occluder
         needs = np.zeros(samples.count + 1, dtype=bool)  # per sample (+ dummy): needs ray casts
         if occluder is not None:
@@ -746,21 +755,18 @@ class _Engine:
         """Add the film of the (pose, leaf) pairs: exact cull in the gun frame, then one deposition_rate
         call on the surviving (pose, sample) pairs, each in its own gun frame (apex 0, identity frame)."""
         tree = self.tree
-        q, size = len(leaf), tree.leaf_size
-        frame = self.quad.frames[pose]
-        local = np.matmul(tree.points[leaf], frame).reshape(q, 3 * size)
-        local -= np.tile(self.apex_local[pose], (1, size))
-        local = local.reshape(q, size, 3)
-        normal = np.matmul(tree.normals[leaf], frame)
-        x, y, h = local[..., 0], local[..., 1], local[..., 2]
-        facing = x * normal[..., 0] + y * normal[..., 1] + h * normal[..., 2] < 0
-        keep = (h > 0) & self._inside(x, y, h) & facing
-        idx = np.flatnonzero(keep)
-        if len(idx) == 0:
+        frame_t = self.frames_t[pose]
+        local = np.matmul(frame_t, tree.points[leaf])  # (q, 3, L): x, y, axial rows
+        local -= self.apex_local[pose][:, :, None]
+        normal = np.matmul(frame_t, tree.normals[leaf])
+        x, y, h = local[:, 0], local[:, 1], local[:, 2]
+        facing = x * normal[:, 0] + y * normal[:, 1] + h * normal[:, 2] < 0
+        q_idx, l_idx = np.nonzero((h > 0) & self._inside(x, y, h) & facing)
+        if len(q_idx) == 0:
             return
-        pose_k = pose[idx // size]
-        sid = tree.sample_id[leaf].ravel()[idx]
-        rate = deposition_rate(self.gun, np.zeros(3), np.eye(3), local.reshape(-1, 3)[idx], normal.reshape(-1, 3)[idx])
+        pose_k = pose[q_idx]
+        sid = tree.sample_id[leaf[q_idx], l_idx]
+        rate = deposition_rate(self.gun, np.zeros(3), np.eye(3), local[q_idx, :, l_idx], normal[q_idx, :, l_idx])
         if self.occluder is not None:
             ray = np.flatnonzero(self.needs_ray[sid] & (rate > 0))
             if len(ray):
@@ -803,7 +809,7 @@ def simulate_coating(
     record: SprayRecord,
     *,
     occlusion: str | None = "auto",
-    occluder_mesh: tuple[np.ndarray, np.ndarray] | None = None,
+    occluder_mesh=None,
     step_fraction: float | None = None,
     occlusion_step_mm: float | None = None,
     max_floats: int = MAX_FLOATS,
@@ -812,8 +818,8 @@ def simulate_coating(
     """Film (mm) on every sample after the recorded spraying, and the paint balance.
 
     occlusion: ray backend ("auto", "embree", "trimesh", "pybullet"), or None to ignore occlusion.
-    occluder_mesh: (vertices (V, 3) mm, faces (F, 3)) of everything that can block paint; default the part
-    itself (the samples' original mesh). step_fraction: sub-step motion / the footprint's short semi-axis
+    occluder_mesh: a Trimesh or (vertices (V, 3) mm, faces (F, 3)) of everything that can block paint
+    (the part, fixtures, the conveyor); default the part itself (the samples' original mesh). step_fraction: sub-step motion / the footprint's short semi-axis
     (default `default_step_fraction(gun)`).
     occlusion_step_mm: tool motion between occlusion key poses (default OCCLUSION_STEP_FRACTION x the short
     semi-axis; 0 casts at every pose). max_floats: bound on the floats held by one batch.
@@ -837,9 +843,12 @@ def simulate_coating(
     occluder = None
     unoccludable = None
     if occlusion is not None and quad.count:
-        verts, faces = (
-            (samples.source_vertices_mm, samples.source_faces) if occluder_mesh is None else occluder_mesh
-        )
+        if occluder_mesh is None:
+            verts, faces = samples.source_vertices_mm, samples.source_faces
+        elif hasattr(occluder_mesh, "vertices") and hasattr(occluder_mesh, "faces"):
+            verts, faces = occluder_mesh.vertices, occluder_mesh.faces
+        else:
+            verts, faces = occluder_mesh
         verts = np.asarray(verts, dtype=float)
         faces = np.asarray(faces)
         unoccludable = unoccludable_faces(samples.source_vertices_mm, samples.source_faces, verts)

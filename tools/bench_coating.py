@@ -11,9 +11,11 @@ sub-steps, so both integrate the same sum) with no culling and no occlusion. Sce
   cushion and 4 at 110 mm over the backrest, the gun along the local normal at 200 mm standoff,
   90 mm/s, 250 Hz (~60 s of spraying). The backrest shadows the cushion, so rays are cast here.
 
-Prints sample and pose counts, timings (best of --repeat runs, engine and loop interleaved; the machine
-is shared, so minima are the fair figure), the speed ratio, the largest film difference, the paint
-balance, and ray-cast speeds for Embree (occlusion query), trimesh `intersects_first` and PyBullet.
+Prints sample and pose counts, CPU and wall times (the engine's best of --repeat runs; CPU time is the
+fairer figure on a shared machine), speed ratios, the largest film differences, the paint balance, and
+ray-cast speeds (wall) for Embree (occlusion query), trimesh `intersects_first` and PyBullet. Also a loop
+over every sprayed interval of the execution log (what a naive loop over the 250 Hz record does: it
+evaluates ~13x more poses than the engine's merged quadrature).
 
 Run: .venv/bin/python tools/bench_coating.py [--repeat N] [--quick]
 """
@@ -28,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
+from scipy.spatial.transform import Rotation
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -186,48 +189,78 @@ def seat_scene():
 # ------------------------------------------------------------------------------------------------ runs
 
 
-def baseline(gun, samples, record):
+def baseline(gun, samples, record, occluder=None):
+    """The straightforward loop over the engine's quadrature poses; with an occluder, a ray for every
+    (pose, sample) with paint."""
     quad = spray_quadrature(gun, record)
     film = np.zeros(samples.count)
     for j in range(quad.count):
-        film += deposition_rate(gun, quad.apex_mm[j], quad.frames[j], samples.points_mm, samples.normals) * quad.weights_s[j]
+        rate = deposition_rate(gun, quad.apex_mm[j], quad.frames[j], samples.points_mm, samples.normals)
+        if occluder is not None:
+            hit = np.flatnonzero(rate > 0)
+            rate[hit[occluder.blocked(np.repeat(quad.apex_mm[j][None], len(hit), 0), samples.points_mm[hit])]] = 0.0
+        film += rate * quad.weights_s[j]
     return film
 
 
-def timed(fn, repeat):
-    best, out = math.inf, None
+def log_loop(gun, samples, record):
+    """The straightforward loop over the execution log: one pose per gun-on interval, at its midpoint."""
+    rot = Rotation.from_matrix(record.frames)
+    film = np.zeros(samples.count)
+    t, p = record.times_s, record.apex_mm
+    for i in np.flatnonzero(record.gun_on[:-1] & (np.diff(t) > 0)):
+        frame = (rot[i] * Rotation.from_rotvec(0.5 * (rot[i].inv() * rot[i + 1]).as_rotvec())).as_matrix()
+        apex = 0.5 * (p[i] + p[i + 1])
+        film += deposition_rate(gun, apex, frame, samples.points_mm, samples.normals) * (t[i + 1] - t[i])
+    return film
+
+
+def timed(fn, repeat=1):
+    """(best CPU time, best wall time, result) over repeat runs."""
+    cpu = wall = math.inf
+    out = None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        c0, w0 = time.process_time(), time.perf_counter()
         out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
+        cpu, wall = min(cpu, time.process_time() - c0), min(wall, time.perf_counter() - w0)
+    return cpu, wall, out
 
 
-def bench_scene(name, mesh, record, repeat, baseline_repeat):
+def bench_scene(name, mesh, record, repeat, with_log_loop):
     samples = sample_surface(mesh, max_edge_for_gun(GUN))
     quad = spray_quadrature(GUN, record)
-    print(f"\n== {name}: {len(mesh.faces)} faces -> {samples.count} samples ({samples.max_edge_mm:.2f} mm edges), "
-          f"record {len(record.times_s)} samples at {RATE_HZ:.0f} Hz, {record.gun_on_time_s:.1f} s sprayed, "
-          f"{quad.count} quadrature poses (step {quad.step_mm:.2f} mm)")
-    t_base = math.inf
-    t_fast = t_full = math.inf
-    for _ in range(max(repeat, baseline_repeat)):
-        if baseline_repeat > 0:
-            tb, ref = timed(lambda: baseline(GUN, samples, record), 1)
-            t_base = min(t_base, tb)
-            baseline_repeat -= 1
-        tf, fast = timed(lambda: simulate_coating(GUN, samples, record, occlusion=None), 1)
-        tu, full = timed(lambda: simulate_coating(GUN, samples, record), 1)
-        t_fast, t_full = min(t_fast, tf), min(t_full, tu)
+    on = int(record.gun_on[:-1].sum())
+    print(f"\n== {name}: {len(mesh.faces)} faces -> {samples.count} samples ({samples.max_edge_mm:.2f} mm edges); "
+          f"record {len(record.times_s)} samples at {RATE_HZ:.0f} Hz, {on} sprayed intervals, "
+          f"{record.gun_on_time_s:.1f} s sprayed; {quad.count} quadrature poses (step {quad.step_mm:.2f} mm)")
+    cpu_b, wall_b, ref = timed(lambda: baseline(GUN, samples, record))
+    occ = EmbreeOccluder(mesh.vertices, mesh.faces)
+    cpu_bo, wall_bo, ref_occ = timed(lambda: baseline(GUN, samples, record, occ))
+    cpu_f, wall_f, fast = timed(lambda: simulate_coating(GUN, samples, record, occlusion=None), repeat)
+    cpu_o, wall_o, full = timed(lambda: simulate_coating(GUN, samples, record), repeat)
+    exact = simulate_coating(GUN, samples, record, occlusion_step_mm=0.0)
     peak = ref.max()
-    print(f"baseline per-pose loop (no culling, no occlusion): {t_base:8.3f} s")
-    print(f"engine, occlusion off:                              {t_fast:8.3f} s  ratio {t_base / t_fast:6.1f}x  "
-          f"max |film - loop| = {np.abs(fast.thickness_mm - ref).max():.2e} mm ({np.abs(fast.thickness_mm - ref).max() / peak:.1e} of peak {peak:.3f} mm)")
-    print(f"engine, occlusion on (embree):                      {t_full:8.3f} s  ratio {t_base / t_full:6.1f}x  "
-          f"max |film - loop| = {np.abs(full.thickness_mm - ref).max():.2e} mm, rays cast {full.rays_cast}, "
-          f"film lost to shadows {1 - full.deposited_mm3 / fast.deposited_mm3:.2%}")
-    print(f"paint balance: sprayed {full.sprayed_mm3:.0f} mm^3, deposited {full.deposited_mm3:.0f} mm^3, "
-          f"transfer efficiency {full.transfer_efficiency:.3f}, film mean {full.statistics().mean_mm * 1000:.0f} um")
+
+    def diff(a, b):
+        d = np.abs(a - b).max()
+        return f"max |film difference| {d:.1e} mm ({d / peak:.1e} of the peak {peak:.3f} mm)"
+
+    print("CPU s (wall s); best of the runs")
+    print(f"  loop over quadrature poses, no occlusion     {cpu_b:7.3f} ({wall_b:7.3f})")
+    print(f"  engine, no occlusion                         {cpu_f:7.3f} ({wall_f:7.3f})  speed ratio {cpu_b / cpu_f:5.1f}x  "
+          f"{diff(fast.thickness_mm, ref)}")
+    print(f"  loop over quadrature poses + a ray per paint {cpu_bo:7.3f} ({wall_bo:7.3f})  "
+          f"rays {int((ref > 0).sum())}+")
+    print(f"  engine with occlusion (embree)               {cpu_o:7.3f} ({wall_o:7.3f})  speed ratio {cpu_bo / cpu_o:5.1f}x  "
+          f"{diff(full.thickness_mm, ref_occ)}; rays cast {full.rays_cast} "
+          f"(every pose: {exact.rays_cast}, {diff(exact.thickness_mm, ref_occ)})")
+    print(f"  shadows remove {1 - full.deposited_mm3 / fast.deposited_mm3:.2%} of the deposited paint")
+    if with_log_loop:
+        cpu_l, wall_l, logf = timed(lambda: log_loop(GUN, samples, record))
+        print(f"  loop over every sprayed log interval         {cpu_l:7.3f} ({wall_l:7.3f})  ratio to the engine: "
+              f"{cpu_l / cpu_f:5.1f}x without occlusion, {cpu_l / cpu_o:5.1f}x with; {diff(fast.thickness_mm, logf)}")
+    print(f"  paint balance: sprayed {full.sprayed_mm3:.0f} mm^3, deposited {full.deposited_mm3:.0f} mm^3, "
+          f"transfer efficiency {full.transfer_efficiency:.3f}; mean film {full.statistics().mean_mm * 1000:.0f} um")
     return samples, quad
 
 
@@ -260,7 +293,7 @@ def bench_rays(samples, quad, mesh, n_rays=200_000):
     ):
         occ = make()
         occ.blocked(apex[:1000], target[:1000])  # build acceleration structures
-        t, blocked = timed(lambda: occ.blocked(apex, target), 3)
+        _, t, blocked = timed(lambda: occ.blocked(apex, target), 3)
         occ.close()
         results[name] = blocked
         print(f"{name:42s} {n_rays / t / 1e6:6.2f} M rays/s   blocked {blocked.mean():.1%}")
@@ -272,14 +305,13 @@ def bench_rays(samples, quad, mesh, n_rays=200_000):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3, help="engine runs per scene (best counts)")
-    parser.add_argument("--baseline-repeat", type=int, default=2, help="baseline runs per scene")
-    parser.add_argument("--quick", action="store_true", help="one run each")
+    parser.add_argument("--quick", action="store_true", help="one engine run each, no log-interval loop")
     args = parser.parse_args()
-    repeat, brepeat = (1, 1) if args.quick else (args.repeat, args.baseline_repeat)
+    repeat = 1 if args.quick else args.repeat
     mesh, record = panel_scene()
-    bench_scene("panel 1000 x 600 mm", mesh, record, repeat, brepeat)
+    bench_scene("panel 1000 x 600 mm", mesh, record, repeat, not args.quick)
     mesh, record = seat_scene()
-    samples, quad = bench_scene("seat (cushion + backrest)", mesh, record, repeat, brepeat)
+    samples, quad = bench_scene("seat (cushion + backrest)", mesh, record, repeat, not args.quick)
     bench_balance()
     bench_rays(samples, quad, mesh)
 

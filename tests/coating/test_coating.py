@@ -333,3 +333,14 @@ def test_coating_map_statistics_over_a_face_mask():
     assert 0 < s.within_fraction < 0.2
     colours = samples.source_vertex_values(coating.thickness_mm)
     assert colours.shape == (4,) and np.isfinite(colours).all()
+
+
+def test_a_separate_occluder_mesh_blocks_paint_on_the_part():
+    samples = sample_surface(plane_mesh(-50, 50, -50, 50), 10.0)
+    record = SprayRecord(np.array([0.0, 1.0]), np.array([[0, 0, 200.0]] * 2), np.array([DOWN, DOWN]), np.array([True, False]))
+    open_air = simulate_coating(BETA, samples, record)
+    assert open_air.rays_cast == 0 and (open_air.thickness_mm > 0).all()
+    fixture = trimesh.creation.box(bounds=[[-200, -200, 99], [200, 200, 101]])  # a shield over the part
+    shielded = simulate_coating(BETA, samples, record, occluder_mesh=fixture)
+    assert shielded.rays_cast > 0 and (shielded.thickness_mm == 0).all()
+    assert shielded.transfer_efficiency == 0.0
