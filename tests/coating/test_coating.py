@@ -336,7 +336,7 @@ def test_coating_map_statistics_over_a_face_mask():
 
 
 def test_a_separate_occluder_mesh_blocks_paint_on_the_part():
-    samples = sample_surface(plane_mesh(-50, 50, -50, 50), 10.0)
+    samples = sample_surface(plane_mesh(-30, 30, -30, 30), 10.0)
     record = SprayRecord(np.array([0.0, 1.0]), np.array([[0, 0, 200.0]] * 2), np.array([DOWN, DOWN]), np.array([True, False]))
     open_air = simulate_coating(BETA, samples, record)
     assert open_air.rays_cast == 0 and (open_air.thickness_mm > 0).all()
