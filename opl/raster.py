@@ -19,7 +19,8 @@ For one patch (opl.segmentation.Patch):
      - shared side (a smooth border with another patch): margin = -w/2, the outermost stroke runs half a
        spacing inside the border, so the two patches' rasters continue each other's spacing across it.
    Each line's stroke spans the patch within the band of half a spacing either side of it (gaps shorter
-   than twice the along-stroke extension are bridged, longer ones split the stroke).
+   than twice the along-stroke extension are bridged, longer ones split the stroke); an end on a shared
+   border is where the line itself crosses the border.
 4. Stroke ends. At a free edge the stroke runs on past the edge by `edge_overspray_along_mm`, by default
    the footprint's half-length b, so that the whole footprint passes over the edge and it gets the full
    film. At a shared border the stroke ends with the nozzle's axis on the border.
@@ -493,7 +494,17 @@ def raster_lines(tri_st: np.ndarray, seg_st: np.ndarray, free: np.ndarray, w: fl
         tq = float(np.clip(tj, t_min, t_max))
         ends = np.column_stack([merged.ravel(), np.full(merged.size, tq)])
         kinds = _nearest_free(ends, seg_st, free).reshape(-1, 2)
+        centre = None
+        if not kinds.all() and t_min < tj < t_max:
+            centre = _line_intervals(tri_st, [tj])[0]
         for (c0, c1), (f0, f1) in zip(merged, kinds):
+            if centre is not None and len(centre) and not (f0 and f1):
+                # a shared end stops where the line itself meets the border, not at the band's farthest
+                # extent (which overshoots into the neighbour along a slanted border)
+                inner = centre[(centre[:, 1] >= c0) & (centre[:, 0] <= c1)]
+                if len(inner):
+                    c0 = c0 if f0 else max(c0, float(inner[:, 0].min()))
+                    c1 = c1 if f1 else min(c1, float(inner[:, 1].max()))
             s0 = c0 - (ext_along if f0 else 0.0)
             s1 = c1 + (ext_along if f1 else 0.0)
             if s1 - s0 >= MIN_STROKE_MM:
