@@ -8,8 +8,11 @@ For one patch (opl.segmentation.Patch):
 2. Directions. Strokes run along direction d in that plane, tried at the principal axes of the projected
    patch and at a sweep of angles over [0, pi) (`direction_step_rad`).
 3. Raster lines. Strokes are parallel lines at the spacing w of `opl.spacing` (the footprint's long axis
-   across them), speed v. Across the strokes the raster covers the patch's extent plus a margin at each
-   side, and is centred on it with exactly w between lines (so the film law of opl.spacing holds):
+   across them), speed v, w measured along the surface across the strokes (`surface_spacing`; the
+   plane's t is mapped through the surface's arc length). Across the strokes the raster covers the
+   patch's extent plus a margin at each side, with exactly w between lines (so the film law of
+   opl.spacing holds); it is anchored on a shared side when only one side is shared, else centred
+   (the lattice may fall short of the band by EDGE_SLACK w before a line is added):
      - free side (the part's edge, a face that is not painted, or a border sharper than
        `sharp_edge_rad`): margin = `edge_overspray_across_mm`, by default a_eff - w, where a_eff
        (`effective_half_width_mm`) is the lateral offset beyond which one pass lays less than half the
