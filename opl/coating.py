@@ -39,7 +39,7 @@ convex hull) cannot be occluded: the open segment from a gun in front of the pla
 of it. That removes every ray on flat and convex parts. For the other samples the segment apex -> sample,
 shortened by RAY_END_MARGIN_MM, is tested with Embree's occlusion query with a segment length (`embreex`,
 the Embree binding that `trimesh.ray.ray_pyembree` wraps). Measured with tools/bench_coating.py on a
-7600-triangle seat, 200 k segments, one core: Embree occlusion query 4.0 M rays/s; trimesh
+7600-triangle seat, 200 k segments, one core: Embree occlusion query 4-6 M rays/s; trimesh
 `intersects_first` plus the hit distance from the hit triangle's plane 1.3-1.6 M rays/s; PyBullet
 `rayTestBatch` 0.24-0.32 M rays/s (numThreads=2 does not help, and a call takes at most 16383 rays);
 the three agree on all but 5e-6 of the segments (grazing ones). So Embree is the default and PyBullet the
@@ -48,7 +48,7 @@ the footprint's short semi-axis by default) within a painted run; a sample visib
 poses around a pose is taken as visible (hidden) from it, and where the two disagree (a shadow edge passes)
 the pose itself is cast. The only approximation left is a shadow that crosses a sample and leaves again
 between two key poses; measured against a ray for every (pose, sample): identical film on the tests'
-plate scene, 1e-8 of the peak film on the bench's seat, with 40 % of the rays.
+plate scene, 1e-8 of the peak film on the bench's seat, with 44 % of the rays.
 """
 
 from __future__ import annotations
@@ -644,6 +644,7 @@ class _Engine:
         self.film = np.zeros(samples.count + 1)
         self.rays = 0
         # occlusion key poses: every `stride` poses within a run, and each run's last pose
+        self.stride = occlusion_stride
         m = quad.count
         run = quad.run
         first = np.ones(m, dtype=bool)
@@ -782,6 +783,8 @@ class _Engine:
 
     def _visible(self, pose: np.ndarray, sid: np.ndarray) -> np.ndarray:
         """Visibility of (pose, sample) pairs from the key poses around each pose (module docstring)."""
+        if self.stride == 1:
+            return self._cast(pose, sid)
         n1 = np.int64(self.samples.count + 1)
         k0, k1 = self.key0[pose], self.key1[pose]
         codes, inverse = np.unique(np.concatenate([k0 * n1 + sid, k1 * n1 + sid]), return_inverse=True)

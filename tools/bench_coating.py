@@ -191,16 +191,18 @@ def seat_scene():
 
 def baseline(gun, samples, record, occluder=None):
     """The straightforward loop over the engine's quadrature poses; with an occluder, a ray for every
-    (pose, sample) with paint."""
+    (pose, sample) with paint. Returns (film, rays cast)."""
     quad = spray_quadrature(gun, record)
     film = np.zeros(samples.count)
+    rays = 0
     for j in range(quad.count):
         rate = deposition_rate(gun, quad.apex_mm[j], quad.frames[j], samples.points_mm, samples.normals)
         if occluder is not None:
             hit = np.flatnonzero(rate > 0)
+            rays += len(hit)
             rate[hit[occluder.blocked(np.repeat(quad.apex_mm[j][None], len(hit), 0), samples.points_mm[hit])]] = 0.0
         film += rate * quad.weights_s[j]
-    return film
+    return film, rays
 
 
 def log_loop(gun, samples, record):
@@ -233,9 +235,9 @@ def bench_scene(name, mesh, record, repeat, with_log_loop):
     print(f"\n== {name}: {len(mesh.faces)} faces -> {samples.count} samples ({samples.max_edge_mm:.2f} mm edges); "
           f"record {len(record.times_s)} samples at {RATE_HZ:.0f} Hz, {on} sprayed intervals, "
           f"{record.gun_on_time_s:.1f} s sprayed; {quad.count} quadrature poses (step {quad.step_mm:.2f} mm)")
-    cpu_b, wall_b, ref = timed(lambda: baseline(GUN, samples, record))
+    cpu_b, wall_b, (ref, _) = timed(lambda: baseline(GUN, samples, record))
     occ = EmbreeOccluder(mesh.vertices, mesh.faces)
-    cpu_bo, wall_bo, ref_occ = timed(lambda: baseline(GUN, samples, record, occ))
+    cpu_bo, wall_bo, (ref_occ, loop_rays) = timed(lambda: baseline(GUN, samples, record, occ))
     cpu_f, wall_f, fast = timed(lambda: simulate_coating(GUN, samples, record, occlusion=None), repeat)
     cpu_o, wall_o, full = timed(lambda: simulate_coating(GUN, samples, record), repeat)
     exact = simulate_coating(GUN, samples, record, occlusion_step_mm=0.0)
@@ -250,7 +252,7 @@ def bench_scene(name, mesh, record, repeat, with_log_loop):
     print(f"  engine, no occlusion                         {cpu_f:7.3f} ({wall_f:7.3f})  speed ratio {cpu_b / cpu_f:5.1f}x  "
           f"{diff(fast.thickness_mm, ref)}")
     print(f"  loop over quadrature poses + a ray per paint {cpu_bo:7.3f} ({wall_bo:7.3f})  "
-          f"rays {int((ref > 0).sum())}+")
+          f"rays cast {loop_rays}")
     print(f"  engine with occlusion (embree)               {cpu_o:7.3f} ({wall_o:7.3f})  speed ratio {cpu_bo / cpu_o:5.1f}x  "
           f"{diff(full.thickness_mm, ref_occ)}; rays cast {full.rays_cast} "
           f"(every pose: {exact.rays_cast}, {diff(exact.thickness_mm, ref_occ)})")

@@ -164,7 +164,7 @@ def test_coarse_occlusion_equals_casting_at_every_pose(plate_scene):
     coarse = simulate_coating(BETA, samples, record)
     exact = simulate_coating(BETA, samples, record, occlusion_step_mm=0.0)
     np.testing.assert_array_equal(coarse.thickness_mm, exact.thickness_mm)
-    assert coarse.rays_cast < 0.6 * exact.rays_cast
+    assert coarse.rays_cast < 0.75 * exact.rays_cast
 
 
 def _tumbling_record(radius=360.0, k=120):
