@@ -1,0 +1,91 @@
+"""`opl run` and `opl play` end to end on a small panel: files, paint balance, determinism, round trip."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from opl.cli import main
+
+TRAJ_HEADER = "time_s,q1_rad,q2_rad,q3_rad,q4_rad,q5_rad,q6_rad,x_mm,y_mm,z_mm,qx,qy,qz,qw,gun_on,patch"
+
+
+def read_rows(path):
+    with open(path, newline="") as fh:
+        return list(csv.reader(fh))
+
+
+def test_run_writes_every_output(small_run):
+    names = sorted(p.name for p in small_run.iterdir())
+    assert names == sorted(["trajectory.csv", "executed.csv", "coating.csv", "report.json", "recording.rrd",
+                            "film.png", "thickness_histogram.png"])
+    for name in ("trajectory.csv", "executed.csv"):
+        assert (small_run / name).read_text().splitlines()[0] == TRAJ_HEADER
+    assert read_rows(small_run / "coating.csv")[0] == [
+        "x_mm", "y_mm", "z_mm", "nx", "ny", "nz", "area_mm2", "thickness_mm"]
+
+
+def test_report_has_the_promised_fields_and_balances_paint(small_run):
+    r = json.loads((small_run / "report.json").read_text())
+    for key in ("cycle_time_s", "gun_on_time_s", "path_length_mm", "patches", "sequence", "sequencing",
+                "tracking_error", "joints", "unreachable_strokes", "collisions", "timing_s"):
+        assert key in r
+    for key in ("sprayed_mm3", "deposited_mm3", "transfer_efficiency"):
+        assert key in r["paint"]
+    for key in ("target_mm", "tolerance", "mean_mm", "std_mm", "min_mm", "max_mm", "within_tolerance_area_fraction"):
+        assert key in r["thickness"]
+    assert "transition_length_mm" in r["sequencing"]
+    p = r["paint"]
+    assert 0 < p["deposited_mm3"] <= p["sprayed_mm3"]
+    assert p["transfer_efficiency"] == pytest.approx(p["deposited_mm3"] / p["sprayed_mm3"])
+    # deposited = sum of film x area over coating.csv
+    rows = np.array(read_rows(small_run / "coating.csv")[1:], dtype=float)
+    assert np.dot(rows[:, 6], rows[:, 7]) == pytest.approx(p["deposited_mm3"], rel=1e-9)
+    # sprayed = flux x gun-on time, and the gun-on time is what the trajectory says
+    traj = np.array(read_rows(small_run / "trajectory.csv")[1:], dtype=float)
+    on_time = np.diff(traj[:, 0])[traj[:-1, 14] == 1].sum()
+    assert r["gun_on_time_s"] == pytest.approx(on_time, rel=1e-6)
+    assert p["sprayed_mm3"] == pytest.approx(11392.008 * on_time, rel=1e-4)
+    # a flat panel in reach: everything reached, nothing hit, the film close to target
+    assert r["unreachable_strokes"] == [] and r["collisions"]["count"] == 0
+    assert r["thickness"]["within_tolerance_area_fraction"] > 0.9
+    assert r["joints"]["max_velocity_fraction"] <= 1.0 and r["joints"]["max_acceleration_fraction"] <= 1.0
+    assert r["cycle_time_s"] > r["gun_on_time_s"] > 0
+
+
+def test_recording_has_entities_and_frames(small_run):
+    from rerun.chunk import RrdReader
+
+    paths = set()
+    for chunk in RrdReader(str(small_run / "recording.rrd")).stream():
+        paths.add(str(chunk.entity_path))
+    for want in ("/world/part", "/world/robot/gun", "/world/path/planned"):
+        assert any(p.startswith(want) for p in paths), (want, sorted(paths)[:20])
+    assert any(p.startswith("/world/robot/links/") for p in paths)
+    assert any(p.startswith("/plots/") for p in paths)
+
+
+def test_same_scene_and_seed_give_identical_outputs(small_scene, small_run, tmp_path):
+    out = tmp_path / "again"
+    assert main(["run", str(small_scene), "--out", str(out), "--no-progress", "--no-recording"]) == 0
+    for name in ("trajectory.csv", "executed.csv", "coating.csv"):
+        assert (out / name).read_bytes() == (small_run / name).read_bytes(), name
+    a = json.loads((out / "report.json").read_text())
+    b = json.loads((small_run / "report.json").read_text())
+    for r in (a, b):
+        r.pop("timing_s")
+        r.pop("outputs")
+    assert a == b
+
+
+def test_play_reproduces_the_run(small_scene, small_run, tmp_path):
+    out = tmp_path / "play"
+    code = main(["play", str(small_run / "trajectory.csv"), "--scene", str(small_scene), "--out", str(out),
+                 "--no-progress", "--no-recording"])
+    assert code == 0
+    a = np.array(read_rows(out / "coating.csv")[1:], dtype=float)
+    b = np.array(read_rows(small_run / "coating.csv")[1:], dtype=float)
+    np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-9)
+    r = json.loads((out / "report.json").read_text())
+    assert r["cycle_time_s"] == pytest.approx(json.loads((small_run / "report.json").read_text())["cycle_time_s"])
