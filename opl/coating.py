@@ -308,9 +308,10 @@ def spray_quadrature(gun: GunModel, record: SprayRecord, step_fraction: float | 
     # rotation over each interval (zero where the frame is unchanged: no scipy work there)
     turning = np.flatnonzero(np.any(frames_in[sprayed] != frames_in[sprayed + 1], axis=(1, 2)))
     rel = np.zeros((len(sprayed), 3))
+    rot = Rotation.from_matrix(frames_in)
     if len(turning):
-        a, b = sprayed[turning], sprayed[turning] + 1
-        rel[turning] = (Rotation.from_matrix(frames_in[a]).inv() * Rotation.from_matrix(frames_in[b])).as_rotvec()
+        a = sprayed[turning]
+        rel[turning] = (rot[a].inv() * rot[a + 1]).as_rotvec()
     dp = p[sprayed + 1] - p[sprayed]
     motion = np.linalg.norm(dp, axis=1) + np.linalg.norm(rel, axis=1) * _footprint_reach_mm(gun)
     n_sub = np.maximum(1, np.ceil(motion / step * (1.0 - 1e-12))).astype(np.int64)
@@ -322,13 +323,13 @@ def spray_quadrature(gun: GunModel, record: SprayRecord, step_fraction: float | 
     src = sprayed[interval]
     e_pos = p[src] + u[:, None] * dp[interval]
     # frames: the record's own (orthonormalised) where the frame holds still, slerped where it turns
-    e_rot = Rotation.from_matrix(frames_in[sprayed]).as_matrix()[interval]
+    e_rot = rot[sprayed].as_matrix()[interval]
     turns = np.zeros(len(sprayed), dtype=bool)
     turns[turning] = True
     moving = np.flatnonzero(turns[interval])
     if len(moving):
-        start = Rotation.from_matrix(frames_in[src[moving]])
-        e_rot[moving] = (start * Rotation.from_rotvec(u[moving, None] * rel[interval[moving]])).as_matrix()
+        step_rot = Rotation.from_rotvec(u[moving, None] * rel[interval[moving]])
+        e_rot[moving] = (rot[src[moving]] * step_rot).as_matrix()
     e_w = dt[src] / n_sub[interval]
     e_motion = motion[interval] / n_sub[interval]
     # painted runs: consecutive sprayed intervals
