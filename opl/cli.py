@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from .errors import OplError
@@ -35,8 +36,33 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _import_quietly(name: str) -> None:
+    """Import a module whose C code prints a banner on import (pybullet prints its build time), with
+    the process's stdout and stderr pointed at /dev/null meanwhile, so errors stay one line."""
+    if name in sys.modules:
+        return
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 1)
+        os.dup2(null, 2)
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            pass  # the command that needs it reports the problem
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, null):
+            os.close(fd)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command in ("run", "play"):
+        _import_quietly("pybullet")
     try:
         return int(args.run(args) or 0)
     except OplError as exc:
