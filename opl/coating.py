@@ -39,9 +39,10 @@ convex hull) cannot be occluded: the open segment from a gun in front of the pla
 of it. That removes every ray on flat and convex parts. For the other samples the segment apex -> sample,
 shortened by RAY_END_MARGIN_MM, is tested with Embree's occlusion query with a segment length (`embreex`,
 the Embree binding that `trimesh.ray.ray_pyembree` wraps). Measured with tools/bench_coating.py on a
-7600-triangle seat, 200 k segments, one core: Embree occlusion query 4-6 M rays/s; trimesh
-`intersects_first` plus the hit distance from the hit triangle's plane 1.3-1.6 M rays/s; PyBullet
-`rayTestBatch` 0.24-0.32 M rays/s (numThreads=2 does not help, and a call takes at most 16383 rays);
+7600-triangle seat, 200 k segments, on a shared 2-core machine (several runs): Embree occlusion query
+2.9-6.0 M rays/s; trimesh `intersects_first` plus the hit distance from the hit triangle's plane
+1.3-2.5 M rays/s (it finds the nearest hit where a segment test needs any hit); PyBullet `rayTestBatch`
+0.22-0.32 M rays/s (numThreads=2 does not help, and a call takes at most 16383 rays);
 the three agree on all but 5e-6 of the segments (grazing ones). So Embree is the default and PyBullet the
 fallback without embreex. Visibility is cast at key poses at most `occlusion_step_mm` of tool motion apart (half
 the footprint's short semi-axis by default) within a painted run; a sample visible (hidden) from both key
