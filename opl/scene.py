@@ -96,7 +96,9 @@ class PlanningSpec:
     curvature_weight_mm: A in Q_i = 1 + A |K_i + H_i|; normal_weight: weight of the normal term of the
     curvature-aware K-means (see opl.segmentation). sequencing: "aco" | "exact" | "greedy";
     sequencing_cost: "distance" | "time" (time needs a cost injected by the caller). seed: RNG seed.
-    spacing_method: "periodic" | "seed" (opl.spacing); v_max_mm_s: tool speed cap (inf = none).
+    spacing_method: "periodic" | "seed" (opl.spacing); spacing_tolerance: the film ripple the periodic
+    raster's spacing may have (relative, +-; None = half the coating tolerance, leaving the other half to
+    edges, curvature and blending at borders); v_max_mm_s: tool speed cap (inf = none).
     step_mm: resampling step along strokes. direction_step_rad: sweep of raster directions over [0, pi)
     (the principal axes are always tried). patterns: connection patterns tried. projection: "best-fit"
     plane, the paper's largest "coordinate" plane, or "both". edge_overspray_along_mm /
@@ -121,6 +123,7 @@ class PlanningSpec:
     sequencing_cost: str = "distance"
     seed: int = 0
     spacing_method: str = "periodic"
+    spacing_tolerance: float | None = None
     v_max_mm_s: float = math.inf
     step_mm: float = 8.0
     direction_step_rad: float = math.radians(15.0)
@@ -164,6 +167,13 @@ class Scene:
     @property
     def standoff_mm(self) -> float:
         return float(self.gun.standoff_mm)
+
+    @property
+    def spacing_tolerance(self) -> float:
+        """The film ripple the raster spacing is chosen for ([planning] spacing_tolerance, by default half
+        the coating tolerance)."""
+        t = self.planning.spacing_tolerance
+        return 0.5 * self.coating.tolerance if t is None else float(t)
 
     def with_planning(self, **changes) -> "Scene":
         """A copy with PlanningSpec fields replaced (validated like the file's values)."""
@@ -358,6 +368,10 @@ _GUN_PARAMS = {
 }
 
 
+#: Plausible working distances of a spray gun (mm); outside them the gun model is meaningless.
+STANDOFF_RANGE_MM = (20.0, 2000.0)
+
+
 def gun_at_standoff(gun: GunModel, standoff_mm: float) -> GunModel:
     """The same gun held at another standoff: the cone's geometry scales the footprint by H'/H and the
     flux is kept, so the peak rate scales by (H/H')^2 (elliptical) or A by (H/H')^4 (parabolic)."""
@@ -379,6 +393,9 @@ def _parse_gun(t: _Table) -> GunModel:
         raise t.fail("model", f"does not match preset {preset!r}")
     kind = model or next(k for k, cls in MODEL_KINDS.items() if isinstance(base, cls))
     standoff = t.finite("standoff_mm", None, lo=0.0, lo_open=True, required=base is None)
+    if standoff is not None and not STANDOFF_RANGE_MM[0] <= standoff <= STANDOFF_RANGE_MM[1]:
+        raise t.fail("standoff_mm", f"must be between {STANDOFF_RANGE_MM[0]:g} and "
+                                    f"{STANDOFF_RANGE_MM[1]:g} mm (a spray gun's working distance)")
     values = {}
     for key in _GUN_PARAMS[kind]:
         lo = 1.0 if key in ("b1", "b2") else 0.0
@@ -432,6 +449,7 @@ def _parse_planning(t: _Table) -> PlanningSpec:
         sequencing_cost=t.string("sequencing_cost", d.sequencing_cost, choices=SEQUENCING_COSTS),
         seed=t.integer("seed", d.seed, lo=0),
         spacing_method=t.string("spacing_method", d.spacing_method, choices=SPACING_METHODS),
+        spacing_tolerance=_auto_number(t, "spacing_tolerance", lo=0.0, lo_open=True),
         v_max_mm_s=t.number("v_max_mm_s", d.v_max_mm_s, lo=0.0, lo_open=True),
         step_mm=t.finite("step_mm", d.step_mm, lo=0.0, lo_open=True),
         direction_step_rad=math.radians(
@@ -465,6 +483,8 @@ def _check_planning_values(spec: PlanningSpec, source: str) -> PlanningSpec:
     if spec.sequencing not in SEQUENCING_METHODS:
         raise ConfigError(f"{source}: [planning] sequencing = {spec.sequencing!r} is not one of "
                           f"{', '.join(SEQUENCING_METHODS)}")
+    if spec.spacing_tolerance is not None and not (0.0 < spec.spacing_tolerance < 1.0):
+        raise ConfigError(f"{source}: [planning] spacing_tolerance = {spec.spacing_tolerance:g} must be in (0, 1)")
     if spec.patches != "auto" and not (isinstance(spec.patches, int) and spec.patches >= 1):
         raise ConfigError(f"{source}: [planning] patches = {spec.patches!r} must be an integer >= 1 or \"auto\"")
     return spec
