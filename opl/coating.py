@@ -165,13 +165,15 @@ class SprayRecord:
 class SprayQuadrature:
     """Evaluation poses of the film integral: apex_mm (m, 3), frames (m, 3, 3), weights_s (m,) durations,
     run (m,) int id of the painted run (a stretch of consecutive gun-on intervals) each pose belongs to,
-    step_mm the motion bound per pose."""
+    step_mm the motion bound per pose; times_s (m,) the end of the time each pose stands for
+    (non-decreasing), for film snapshots."""
 
     apex_mm: np.ndarray
     frames: np.ndarray
     weights_s: np.ndarray
     run: np.ndarray
     step_mm: float
+    times_s: np.ndarray | None = None
 
     @property
     def count(self) -> int:
@@ -200,7 +202,8 @@ class CoatingMap:
     """Predicted film: thickness_mm (n,) per sample of `samples`; sprayed_mm3 = flux x gun-on time;
     deposited_mm3 = sum of film x area; transfer_efficiency = deposited / sprayed (nan if nothing was
     sprayed), the rest being overspray. gun_on_time_s: the record's spraying time; quadrature_poses and
-    rays_cast: work figures for reports."""
+    rays_cast: work figures for reports; snapshots: (F, n) cumulative film at the snapshot times asked
+    of `simulate_coating`, or None."""
 
     thickness_mm: np.ndarray
     samples: SurfaceSamples
@@ -210,6 +213,7 @@ class CoatingMap:
     gun_on_time_s: float
     quadrature_poses: int = 0
     rays_cast: int = 0
+    snapshots: np.ndarray | None = None
 
     @property
     def overspray_mm3(self) -> float:
@@ -297,7 +301,8 @@ def spray_quadrature(gun: GunModel, record: SprayRecord, step_fraction: float | 
     if not (isinstance(step_fraction, (int, float)) and math.isfinite(step_fraction) and step_fraction > 0):
         raise ConfigError(f"step_fraction = {step_fraction!r} must be a finite number > 0")
     step = step_fraction * gun.half_length_mm
-    empty = SprayQuadrature(np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0), np.zeros(0, dtype=int), step)
+    empty = SprayQuadrature(np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0), np.zeros(0, dtype=int), step,
+                            np.zeros(0))
     t, p, on = record.times_s, record.apex_mm, record.gun_on
     if len(t) < 2:
         return empty
@@ -357,7 +362,10 @@ def spray_quadrature(gun: GunModel, record: SprayRecord, step_fraction: float | 
     mean_rot = np.add.reduceat(e_w[:, None, None] * e_rot, starts) / w[:, None, None]
     single = np.diff(np.append(starts, total)) == 1
     frames = np.where(single[:, None, None], e_rot[starts], _nearest_rotation(mean_rot))
-    return SprayQuadrature(apex_mm=apex, frames=frames, weights_s=w, run=e_run[starts], step_mm=step)
+    e_end = t[src] + (u + 0.5 / n_sub[interval]) * dt[src]  # end time of each fine element
+    ends = np.append(starts[1:], total) - 1
+    return SprayQuadrature(apex_mm=apex, frames=frames, weights_s=w, run=e_run[starts], step_mm=step,
+                           times_s=e_end[ends])
 
 
 def _nearest_rotation(m: np.ndarray) -> np.ndarray:
@@ -638,7 +646,7 @@ class _Engine:
     """One run of the film integral; see the module docstring. Arrays are component-major where the hot
     loops use them: apex (3, m), frame entries (9, m) with f[3 i + j] = frames[:, i, j]."""
 
-    def __init__(self, gun, samples, quad, occluder, unoccludable, occlusion_stride, max_floats):
+    def __init__(self, gun, samples, quad, occluder, unoccludable, occlusion_stride, max_floats, split_poses=None):
         self.gun = gun
         self.samples = samples
         self.quad = quad
@@ -672,6 +680,9 @@ class _Engine:
         # culling groups: GROUP_SIZE consecutive poses of one run, walked together down the tree
         self.group_size = GROUP_SIZE
         starts = np.flatnonzero(first | ((np.arange(m) - run_start) % GROUP_SIZE == 0))
+        if split_poses is not None:  # film snapshots need group boundaries at these pose counts
+            split = np.asarray(split_poses, dtype=np.int64)
+            starts = np.union1d(starts, split[(split > 0) & (split < m)])
         self.group_start = starts
         self.group_stop = np.append(starts[1:], m)
         self.group_mid = (self.group_start + self.group_stop - 1) // 2
@@ -809,15 +820,24 @@ class _Engine:
             v0[differ] = self._cast(pose[differ], sid[differ])
         return v0
 
-    def run(self, progress: Progress | None, group_chunk: int) -> None:
+    def run(self, progress: Progress | None, group_chunk: int, cuts: np.ndarray | None = None) -> list[np.ndarray]:
+        """Deposit every group of poses in order; returns the film after each group count in `cuts`."""
         n_groups = len(self.group_start)
-        for a in range(0, n_groups, group_chunk):
-            groups = np.arange(a, min(a + group_chunk, n_groups))
+        cuts = np.zeros(0, dtype=np.int64) if cuts is None else np.clip(np.asarray(cuts, dtype=np.int64), 0, n_groups)
+        bounds = np.unique(np.concatenate([np.arange(0, n_groups, group_chunk), cuts, [n_groups]]))
+        snaps: dict[int, np.ndarray] = {}
+        if 0 in cuts:
+            snaps[0] = self.film[:-1].copy()
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            groups = np.arange(a, b)
             for pose, leaf in self._leaf_pairs(groups):
                 if len(leaf):
                     self._deposit(pose, leaf)
+            if b in cuts:
+                snaps[int(b)] = self.film[:-1].copy()
             if progress is not None:
                 progress(float(self.group_stop[groups[-1]]) / self.quad.count)
+        return [snaps[int(c)] for c in cuts]
 
 
 def simulate_coating(
@@ -831,6 +851,7 @@ def simulate_coating(
     occlusion_step_mm: float | None = None,
     max_floats: int = MAX_FLOATS,
     progress: Progress | None = None,
+    snapshot_times_s: np.ndarray | None = None,
 ) -> CoatingMap:
     """Film (mm) on every sample after the recorded spraying, and the paint balance.
 
@@ -841,6 +862,9 @@ def simulate_coating(
     occlusion_step_mm: tool motion between occlusion key poses (default OCCLUSION_STEP_FRACTION x the short
     semi-axis; 0 casts at every pose). max_floats: bound on the floats held by one batch.
     progress: called with the fraction done (0..1] after each chunk of poses.
+    snapshot_times_s: (F,) times at which to keep the cumulative film as well (`CoatingMap.snapshots`,
+    (F, n)); a snapshot holds the quadrature poses that end by its time (so it lags its time by less than
+    one sub-step of tool motion).
     """
     if not isinstance(samples, SurfaceSamples):
         raise ConfigError(f"samples must be SurfaceSamples, not {type(samples).__name__}")
@@ -871,11 +895,18 @@ def simulate_coating(
         unoccludable = unoccludable_faces(samples.source_vertices_mm, samples.source_faces, verts)
         if not unoccludable[samples.source_face].all():
             occluder = make_occluder(verts, faces, occlusion)
-    engine = _Engine(gun, samples, quad, occluder, unoccludable, stride, max_floats)
+    done_poses = None
+    if snapshot_times_s is not None:
+        times = np.asarray(snapshot_times_s, dtype=float).reshape(-1)
+        if not np.isfinite(times).all():
+            raise ConfigError("snapshot_times_s must be finite")
+        done_poses = np.searchsorted(quad.times_s, times, side="right")
+    engine = _Engine(gun, samples, quad, occluder, unoccludable, stride, max_floats, done_poses)
     top = len(engine.tree.levels[0].radius)
     group_chunk = max(1, min(1024, engine.max_pairs // (engine.tree.leaf_size * top * BRANCHING)))
+    cuts = None if done_poses is None else np.searchsorted(engine.group_stop, done_poses, side="right")
     try:
-        engine.run(progress, group_chunk)
+        snaps = engine.run(progress, group_chunk, cuts)
     finally:
         if occluder is not None:
             occluder.close()
@@ -894,4 +925,5 @@ def simulate_coating(
         gun_on_time_s=record.gun_on_time_s,
         quadrature_poses=quad.count,
         rays_cast=engine.rays,
+        snapshots=None if cuts is None else (np.stack(snaps) if snaps else np.zeros((0, len(film)))),
     )

@@ -120,30 +120,14 @@ def resequence_by_time(robot, plan_: Plan) -> Plan:
 
 def film_over_time(gun, samples: SurfaceSamples, record: SprayRecord, frames: int, progress, mesh) -> tuple[
         CoatingMap, FilmFrames]:
-    """The final coating and cumulative film snapshots at `frames` times, by integrating the record in
-    consecutive slices (each slice shares its end sample with the next, so nothing is counted twice)."""
+    """The final coating and cumulative film snapshots at `frames` + 1 evenly spaced times (from the
+    record's start to its end), from one pass of the coating engine."""
     t = record.times_s
-    cuts = np.unique(np.linspace(0, len(t) - 1, frames + 1).round().astype(int))
-    film = np.zeros(len(samples.points_mm))
-    snaps, times = [np.zeros_like(film)], [float(t[0])]
-    poses = rays = 0
-    for k, (a, b) in enumerate(zip(cuts[:-1], cuts[1:])):
-        on = record.gun_on[a:b + 1].copy()
-        on[-1] = False  # the last sample's interval belongs to the next slice
-        if on.any():
-            part = SprayRecord(t[a:b + 1], record.apex_mm[a:b + 1], record.frames[a:b + 1], on)
-            got = simulate_coating(gun, samples, part, occluder_mesh=mesh)
-            film = film + got.thickness_mm
-            poses += got.quadrature_poses
-            rays += got.rays_cast
-        snaps.append(film.copy())
-        times.append(float(t[b]))
-        progress((k + 1) / (len(cuts) - 1))
-    sprayed = gun.flux_mm3_s() * record.gun_on_time_s
-    deposited = float(np.dot(film, samples.areas_mm2))
-    coating = CoatingMap(film, samples, sprayed, deposited, deposited / sprayed if sprayed > 0 else float("nan"),
-                         record.gun_on_time_s, poses, rays)
-    return coating, FilmFrames(np.array(times), np.array(snaps))
+    times = np.linspace(t[0], t[-1], frames + 1) if len(t) else np.zeros(1)
+    coating = simulate_coating(gun, samples, record, occluder_mesh=mesh, progress=progress, snapshot_times_s=times)
+    snaps = coating.snapshots.copy()
+    snaps[-1] = coating.thickness_mm  # the last snapshot is the whole record
+    return coating, FilmFrames(times, snaps)
 
 
 def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FILM_FRAMES) -> RunResult:
