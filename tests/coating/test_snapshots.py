@@ -28,6 +28,8 @@ def test_snapshots_match_truncated_records():
         part = simulate_coating(gun, samples, SprayRecord(t[:n], apex[:n], frames[:n], on[:n]))
         # a snapshot holds the sub-steps that end by its time: at most one sub-step (0.075 s here) apart
         assert abs(full.snapshots[k] @ samples.areas_mm2 - part.deposited_mm3) < 0.04 * part.deposited_mm3  # 0.075 s of 2 s
-        assert np.abs(full.snapshots[k] - part.thickness_mm).max() < 0.05 * peak
+        # ... and locally by at most what one sub-step lays down (peak rate x its duration)
+        one_step = gun.qu_mm_s * 8.0 / full.quadrature_poses
+        assert np.abs(full.snapshots[k] - part.thickness_mm).max() < 1.05 * one_step < 0.15 * peak
     vols = full.snapshots @ samples.areas_mm2
     assert np.all(np.diff(vols) >= 0)
