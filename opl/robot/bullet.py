@@ -85,8 +85,8 @@ class BulletWorld:
     def set_q(self, q, qd=None) -> None:
         """Teleport the joints to q (6,) rad (velocities qd, default 0)."""
         qd = np.zeros(6) if qd is None else qd
-        for j, idx in enumerate(self.joint_indices):
-            pb.resetJointState(self.robot_id, idx, float(q[j]), float(qd[j]), physicsClientId=self.client)
+        pb.resetJointStatesMultiDof(self.robot_id, self.joint_indices, [[float(v)] for v in q],
+                                    targetVelocities=[[float(v)] for v in qd], physicsClientId=self.client)
 
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Actual joint positions and velocities (6,) each."""

@@ -77,9 +77,62 @@ class CollisionReport:
         return lines[:limit]
 
 
+class ClearanceChecker:
+    """The robot, the part and the floor in one PyBullet world, for repeated clearance queries.
+
+    Use as a context manager. part_mesh: trimesh-like (vertices (v, 3) world mm, faces (f, 3)) or None;
+    floor: the z = 0 plane. `contacts(q)` lists the links within margin_mm of an obstacle at one
+    configuration (the closest point per link and obstacle).
+    """
+
+    def __init__(self, robot: RobotModel, part_mesh=None, floor: bool = True,
+                 margin_mm: float = DEFAULT_MARGIN_MM):
+        if not margin_mm > 0:
+            raise ConfigError(f"check_collisions: margin_mm = {margin_mm} must be > 0")
+        self.margin_mm = float(margin_mm)
+        self.world = BulletWorld(robot, part_mesh=part_mesh, floor=floor, gravity=False)
+        w = self.world
+        self._exempt = {w.link_index[n] for n in FLOOR_EXEMPT_LINKS if n in w.link_index}
+        self._obstacles = [(oid, name) for oid, name in ((w.part_id, "part"), (w.floor_id, "floor"))
+                           if oid is not None]
+
+    def __enter__(self) -> "ClearanceChecker":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self.world.close()
+
+    @property
+    def has_obstacles(self) -> bool:
+        return bool(self._obstacles)
+
+    def contacts(self, q, sample: int = 0, time_s: float = 0.0) -> list[Contact]:
+        """Contacts at one configuration q (6,) rad, labelled with `sample` and `time_s`."""
+        world = self.world
+        world.set_q(q)
+        # (getClosestPoints computes its own narrow phase after a joint reset)
+        out = []
+        for oid, name in self._obstacles:
+            pts = pb.getClosestPoints(world.robot_id, oid, self.margin_mm * MM, physicsClientId=world.client)
+            best: dict[int, tuple] = {}
+            for p in pts:
+                link = p[3]
+                if name == "floor" and link in self._exempt:
+                    continue
+                if link not in best or p[8] < best[link][8]:
+                    best[link] = p
+            for link, p in sorted(best.items()):
+                out.append(Contact(int(sample), float(time_s), world.link_name.get(link, str(link)), name,
+                                   float(p[8]) / MM, np.asarray(p[5]) / MM))
+        return out
+
+
 def check_collisions(robot: RobotModel, time_s, q, part_mesh=None, floor: bool = True,
                      margin_mm: float = DEFAULT_MARGIN_MM, stride: int = 1) -> CollisionReport:
-    """Check robot links against the part and floor at every `stride`-th sample.
+    """Check robot links against the part and floor at every `stride`-th sample (and the last).
 
     time_s (n,) s and q (n, 6) rad (e.g. JointTrajectory.time_s, .q); part_mesh: a trimesh-like mesh
     (vertices (v, 3) world mm, faces (f, 3)) or None.
@@ -94,24 +147,7 @@ def check_collisions(robot: RobotModel, time_s, q, part_mesh=None, floor: bool =
     if len(q) and samples[-1] != len(q) - 1:
         samples = np.append(samples, len(q) - 1)
     contacts: list[Contact] = []
-    with BulletWorld(robot, part_mesh=part_mesh, floor=floor, gravity=False) as world:
-        c = world.client
-        exempt = {world.link_index[n] for n in FLOOR_EXEMPT_LINKS if n in world.link_index}
-        obstacles = [(oid, name) for oid, name in ((world.part_id, "part"), (world.floor_id, "floor"))
-                     if oid is not None]
+    with ClearanceChecker(robot, part_mesh=part_mesh, floor=floor, margin_mm=margin_mm) as checker:
         for i in samples:
-            world.set_q(q[i])
-            # (getClosestPoints computes its own narrow phase after resetJointState)
-            for oid, name in obstacles:
-                pts = pb.getClosestPoints(world.robot_id, oid, margin_mm * MM, physicsClientId=c)
-                best: dict[int, tuple] = {}
-                for p in pts:
-                    link = p[3]
-                    if name == "floor" and link in exempt:
-                        continue
-                    if link not in best or p[8] < best[link][8]:
-                        best[link] = p
-                for link, p in sorted(best.items()):
-                    contacts.append(Contact(int(i), float(t[i]), world.link_name.get(link, str(link)), name,
-                                            float(p[8]) / MM, np.asarray(p[5]) / MM))
+            contacts += checker.contacts(q[i], int(i), float(t[i]))
     return CollisionReport(tuple(contacts), samples, float(margin_mm))

@@ -1,7 +1,7 @@
 """Simulated execution: PyBullet (DIRECT) drives the robot along a JointTrajectory.
 
 The robot has a fixed base, the part is a static concave mesh, gravity is on, and each joint runs in
-POSITION_CONTROL at the physics rate (default 1000 Hz) with the URDF effort as its force limit. Between
+POSITION_CONTROL at the physics rate (default 250 Hz: one step per sample of a 250 Hz trajectory) with the URDF effort as its force limit. Between
 two trajectory samples the set point follows the cubic Hermite curve through their positions and
 velocities. PyBullet's position motor compares its target with the joint position at the start of the
 step and integrates the target velocity over it, so each physics step is commanded with the set point at
@@ -18,13 +18,14 @@ from dataclasses import dataclass
 
 import numpy as np
 import pybullet as pb
+from scipy.spatial.transform import Rotation
 
 from opl.errors import ConfigError
-from opl.robot.bullet import BulletWorld
+from opl.robot.bullet import MM, BulletWorld
 from opl.robot.model import RobotModel
 from opl.robot.timing import JointTrajectory, canonical_quaternions
 
-DEFAULT_PHYSICS_RATE_HZ = 1000.0
+DEFAULT_PHYSICS_RATE_HZ = 250.0
 # POSITION_CONTROL gains (PyBullet's normalised position and velocity gains).
 POSITION_GAIN = 0.5
 VELOCITY_GAIN = 1.0
@@ -92,6 +93,31 @@ def _hermite_basis(substeps: int) -> np.ndarray:
     return np.column_stack([2 * sv**3 - 3 * sv**2 + 1, sv**3 - 2 * sv**2 + sv, -2 * sv**3 + 3 * sv**2, sv**3 - sv**2])
 
 
+def _setpoints(trajectory: JointTrajectory, dt_max: float):
+    """Per trajectory interval k: (physics step s, set points, feed-forward velocities), the last two
+    as lists of substeps x 6 floats: the Hermite curve at the start of each substep and its mean
+    velocity across it. Intervals of one length are computed together."""
+    t, q, qd = trajectory.time_s, trajectory.q, trajectory.qd
+    h = np.diff(t)
+    if len(h) and np.allclose(h, h[0], rtol=1e-9, atol=0.0):
+        hk = float(h[0])
+        substeps = max(1, int(math.ceil(hk / dt_max - 1e-9)))
+        step = hk / substeps
+        ends = np.stack([q[:-1], qd[:-1] * hk, q[1:], qd[1:] * hk], axis=1)  # (n - 1, 4, 6)
+        curve = np.einsum("sb,kbj->ksj", _hermite_basis(substeps), ends)  # (n - 1, substeps + 1, 6)
+        targets = curve[:, :-1].tolist()
+        velocities = (np.diff(curve, axis=1) / step).tolist()
+        for k in range(len(h)):
+            yield step, targets[k], velocities[k]
+        return
+    for k, hk in enumerate(h):
+        substeps = max(1, int(math.ceil(hk / dt_max - 1e-9)))
+        step = hk / substeps
+        ends = np.stack([q[k], qd[k] * hk, q[k + 1], qd[k + 1] * hk])
+        curve = _hermite_basis(substeps) @ ends  # (substeps + 1, 6) positions at the physics step boundaries
+        yield step, curve[:-1].tolist(), (np.diff(curve, axis=0) / step).tolist()
+
+
 def execute(robot: RobotModel, trajectory: JointTrajectory, part_mesh=None,
             physics_rate_hz: float = DEFAULT_PHYSICS_RATE_HZ, gravity: bool = True,
             position_gain: float = POSITION_GAIN, velocity_gain: float = VELOCITY_GAIN) -> ExecutionLog:
@@ -106,40 +132,35 @@ def execute(robot: RobotModel, trajectory: JointTrajectory, part_mesh=None,
         raise ConfigError("execute: the trajectory is empty")
     t = trajectory.time_s
     dt_max = 1.0 / physics_rate_hz
-    q_log, qd_log = np.empty((n, 6)), np.empty((n, 6))
-    poses = np.empty((n, 4, 4))
     started = time.perf_counter()
     with BulletWorld(robot, part_mesh=part_mesh, floor=False, gravity=gravity, time_step_s=dt_max) as world:
-        c, body, joints = world.client, world.robot_id, world.joint_indices
+        c, body, joints, tcp = world.client, world.robot_id, world.joint_indices, world.tcp_index
         forces = robot.effort_nm.tolist()
         kp, kd = [position_gain] * 6, [velocity_gain] * 6
         world.set_q(trajectory.q[0], trajectory.qd[0])
         current_step = dt_max
-        q_log[0], qd_log[0] = world.joint_state()
-        poses[0] = world.tcp_pose()
-        for k in range(n - 1):
-            h = t[k + 1] - t[k]
-            substeps = max(1, int(math.ceil(h / dt_max - 1e-9)))
-            step = h / substeps
+        # Raw PyBullet states per sample (converted to arrays once, after the loop).
+        states = [pb.getJointStates(body, joints, physicsClientId=c)]
+        links = [pb.getLinkState(body, tcp, computeForwardKinematics=1, physicsClientId=c)[4:6]]
+        for step, targets, velocities in _setpoints(trajectory, dt_max):
             if abs(step - current_step) > 1e-12:
                 pb.setTimeStep(step, physicsClientId=c)
                 current_step = step
-            basis = _hermite_basis(substeps)
-            ends = np.stack([trajectory.q[k], trajectory.qd[k] * h, trajectory.q[k + 1], trajectory.qd[k + 1] * h])
-            setpoints = basis @ ends  # (substeps + 1, 6) positions at the physics step boundaries
-            for j in range(substeps):
-                pb.setJointMotorControlArray(body, joints, pb.POSITION_CONTROL,
-                                             targetPositions=setpoints[j].tolist(),
-                                             targetVelocities=((setpoints[j + 1] - setpoints[j]) / step).tolist(),
-                                             forces=forces, positionGains=kp, velocityGains=kd,
-                                             physicsClientId=c)
+            for target, velocity in zip(targets, velocities):
+                pb.setJointMotorControlArray(body, joints, pb.POSITION_CONTROL, targetPositions=target,
+                                             targetVelocities=velocity, forces=forces, positionGains=kp,
+                                             velocityGains=kd, physicsClientId=c)
                 pb.stepSimulation(physicsClientId=c)
-            q_log[k + 1], qd_log[k + 1] = world.joint_state()
-            poses[k + 1] = world.tcp_pose()
+            states.append(pb.getJointStates(body, joints, physicsClientId=c))
+            links.append(pb.getLinkState(body, tcp, computeForwardKinematics=1, physicsClientId=c)[4:6])
+    joint = np.array([[s[:2] for s in st] for st in states])  # (n, 6, 2): position, velocity
+    q_log, qd_log = joint[:, :, 0], joint[:, :, 1]
+    position_mm = np.array([p for p, _ in links]) / MM
+    rotation = Rotation.from_quat(np.array([o for _, o in links])).as_matrix()
     wall = time.perf_counter() - started
     return ExecutionLog(
-        time_s=t.copy(), q=q_log, qd=qd_log, tcp_position_mm=poses[:, :3, 3],
-        tcp_quaternion_xyzw=canonical_quaternions(poses[:, :3, :3]), tcp_rotation=poses[:, :3, :3],
+        time_s=t.copy(), q=q_log, qd=qd_log, tcp_position_mm=position_mm,
+        tcp_quaternion_xyzw=canonical_quaternions(rotation), tcp_rotation=rotation,
         gun_on=trajectory.gun_on.copy(), patch=trajectory.patch.copy(),
         commanded_tcp_mm=trajectory.tcp_position_mm.copy(), physics_rate_hz=1.0 / dt_max, wall_time_s=wall,
     )

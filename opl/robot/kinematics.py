@@ -43,6 +43,10 @@ _TURN_SHIFTS = np.arange(-2, 3)  # whole-turn copies tried for every joint
 # Densification of tool-path segments before IK (the timing spline needs a dense joint path).
 DEFAULT_MAX_STEP_MM = 10.0
 DEFAULT_MAX_STEP_RAD = math.radians(5.0)
+# Gun-off waypoints: samples of an approach/transition/retreat/turn polyline within these of the
+# chord and slerp between their neighbours are not corners (not visited).
+CORNER_TOLERANCE_MM = 1.0
+CORNER_TOLERANCE_RAD = math.radians(2.0)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -465,9 +469,11 @@ def _same_pose(seg_a: Segment, ka: int, kb: int, seg_b: Segment | None = None) -
                 and np.abs(seg_a.rotations[ka] - seg_b.rotations[kb]).max() < 1e-6)
 
 
-def _solve_via(robot: RobotModel, position_mm, rotation, flips, q_near):
-    """(q, branch, flipped, rotation) of the in-limit solution nearest q_near of one pose, or None."""
-    best, best_d = None, math.inf
+def _solve_via(robot: RobotModel, position_mm, rotation, flips, q_near, prefer_branch: int | None = None):
+    """(q, branch, flipped, rotation) of the in-limit solution nearest q_near of one pose, or None.
+
+    With `prefer_branch`, a solution on that OPW slot wins over any other (nearest q_near among them)."""
+    best, best_key = None, (True, math.inf)
     for fl in flips:
         r = _flipped(rotation[None])[0] if fl else rotation
         ik = inverse_kinematics(robot, poses_from(position_mm, r))
@@ -478,10 +484,69 @@ def _solve_via(robot: RobotModel, position_mm, rotation, flips, q_near):
             q = _shift_into_limits(robot, q, q_near)
             if q is None:
                 continue
-            d = float(np.linalg.norm(q - q_near))
-            if d < best_d:
-                best, best_d = (q, b, fl, r), d
+            key = (prefer_branch is not None and b != prefer_branch, float(np.linalg.norm(q - q_near)))
+            if key < best_key:
+                best, best_key = (q, b, fl, r), key
     return best
+
+
+def solve_waypoint(robot: RobotModel, position_mm, rotation, q_near, prefer_branch: int | None = None,
+                   symmetric_footprint: bool = True):
+    """IK of one gun-off waypoint: (q (6,) rad, branch, flipped, rotation (3, 3)) or None if unreachable.
+
+    position_mm (3,) world, rotation (3, 3) planned gun orientation. The solution is on `prefer_branch`
+    where that branch reaches the pose within the limits, else on any branch; nearest `q_near` (6,) among
+    them, also trying the gun turned half a turn about its spray axis when `symmetric_footprint`.
+    """
+    flips = (False, True) if symmetric_footprint else (False,)
+    return _solve_via(robot, np.asarray(position_mm, dtype=float), np.asarray(rotation, dtype=float), flips,
+                      np.asarray(q_near, dtype=float), prefer_branch)
+
+
+def _corners(positions_mm: np.ndarray, rotations: np.ndarray, tol_mm: float = CORNER_TOLERANCE_MM,
+             tol_rad: float = CORNER_TOLERANCE_RAD) -> list[int]:
+    """Indices of the samples that shape a polyline of poses (its ends and its corners).
+
+    A sample is dropped where it lies within tol_mm of the chord between the kept samples around it and
+    its rotation within tol_rad of their slerp (Ramer-Douglas-Peucker on poses)."""
+    n = len(positions_mm)
+    if n <= 2:
+        return list(range(n))
+    keep = {0, n - 1}
+    stack = [(0, n - 1)]
+    rot = Rotation.from_matrix(rotations)
+    while stack:
+        a, b = stack.pop()
+        if b - a < 2:
+            continue
+        idx = np.arange(a + 1, b)
+        chord = positions_mm[b] - positions_mm[a]
+        length = float(np.linalg.norm(chord))
+        rel = positions_mm[idx] - positions_mm[a]
+        if length > 1e-9:
+            w = np.clip(rel @ chord / length ** 2, 0.0, 1.0)
+        else:
+            w = np.zeros(len(idx))
+        dev = np.linalg.norm(rel - w[:, None] * chord, axis=1)
+        slerp = Slerp([0.0, 1.0], rot[[a, b]])(w)
+        ang = (slerp.inv() * rot[idx]).magnitude()
+        score = np.maximum(dev / tol_mm, ang / tol_rad)
+        k = int(np.argmax(score))
+        if score[k] > 1.0:
+            keep.add(int(idx[k]))
+            stack += [(a, int(idx[k])), (int(idx[k]), b)]
+    return sorted(keep)
+
+
+def turn_is_lifted(segment: Segment, tol_mm: float = CORNER_TOLERANCE_MM) -> bool:
+    """Whether a turn's interior samples leave its strokes' gun plane (lifted back along -spray by more
+    than tol_mm from both ends); a turn in the gun plane is only the planner's drawing of the join."""
+    p, z = segment.positions_mm, segment.spray_axes
+    if len(p) < 3:
+        return False
+    inner = p[1:-1]
+    lift = np.minimum(-(inner - p[0]) @ z[0], -(inner - p[-1]) @ z[-1])
+    return bool(lift.max() > tol_mm)
 
 
 def solve_toolpath(robot: RobotModel, toolpath: ToolPath, q_start=None, symmetric_footprint: bool = True,
@@ -559,62 +624,79 @@ def solve_toolpath(robot: RobotModel, toolpath: ToolPath, q_start=None, symmetri
         raise KinematicsError(f"no stroke of the tool path can be reached: the part is out of reach "
                               f"({first.message})")
 
-    # Pass 3: the free ends of gun-off segments (not shared with a neighbouring stroke or the previous
-    # via) become vias, each solved on its own: nearest the next stroke's start for approach and
-    # transition moves, nearest the configuration the robot comes from otherwise.
-    q_prev = q_home
+    # Pass 3: the waypoints of gun-off segments (the corners of their polylines, less the ends they share
+    # with the neighbouring strokes and the previous segment's last waypoint). Turns only where lifted
+    # off the gun plane. Waypoints in the first half of a transition or turn belong to the stroke before
+    # it, the others (and an approach's) to the stroke after: each is solved on its stroke's branch where
+    # that reaches it, nearest its neighbour towards that stroke.
+    solved_idx = sorted(solved)
     last_via = None
     for i, seg in enumerate(segments):
         if i in solved:
-            q_prev, last_via = solved[i].q[-1], None
+            last_via = None
             continue
-        if seg.kind in ("stroke", "turn"):
+        if seg.kind == "stroke" or (seg.kind == "turn" and not turn_is_lifted(seg)):
             continue
-        ends = []
-        for k, nb in ((0, i - 1), (len(seg.positions_mm) - 1, i + 1)):
-            if 0 <= nb < len(segments) and segments[nb].kind == "stroke":
-                other = segments[nb].positions_mm[-1 if nb < i else 0]
-                if np.linalg.norm(other - seg.positions_mm[k]) < 1e-3:
-                    continue
-            if ends and _same_pose(seg, ends[-1], k):
+        n = len(seg.positions_mm)
+        ks = []
+        for k in _corners(seg.positions_mm, seg.rotations):
+            shared = False
+            for end, nb in ((0, i - 1), (n - 1, i + 1)):
+                if k == end and 0 <= nb < len(segments) and segments[nb].kind == "stroke":
+                    other = segments[nb].positions_mm[-1 if nb < i else 0]
+                    shared = bool(np.linalg.norm(other - seg.positions_mm[k]) < 1e-3)
+            if shared or (ks and _same_pose(seg, ks[-1], k)):
                 continue
-            ends.append(k)
-        if ends and last_via is not None and _same_pose(last_via[0], last_via[1], ends[0], seg):
-            ends = ends[1:]
-        if not ends:
+            ks.append(k)
+        if ks and last_via is not None and _same_pose(last_via[0], last_via[1], ks[0], seg):
+            ks = ks[1:]
+        if not ks:
             continue
-        following = next((solved[k] for k in range(i + 1, len(segments)) if k in solved
-                          and solved[k].kind == "stroke"), None)
-        toward_next = seg.kind in ("approach", "transition") and following is not None
-        qs, rots, flipped, branches, bad = [], [], [], [], []
-        for k in ends:
-            ref = following.q[0] if toward_next and (k == ends[-1]) else q_prev
-            sol = _solve_via(robot, seg.positions_mm[k], seg.rotations[k], flips, ref)
+        before = next((solved[k] for k in reversed(solved_idx) if k < i), None)
+        after = next((solved[k] for k in solved_idx if k > i), None)
+        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(seg.positions_mm, axis=0), axis=1))])
+        frac = arc / arc[-1] if arc[-1] > 0 else np.linspace(0.0, 1.0, n)
+        owner = {}
+        for k in ks:
+            to_after = after is not None and (seg.kind == "approach" or before is None
+                                              or (seg.kind != "retreat" and frac[k] > 0.5))
+            owner[k] = after if to_after else before
+        sols: dict[int, tuple] = {}
+        bad = []
+        q_ref = before.q[-1] if before is not None else q_home
+        for k in [k for k in ks if owner[k] is not after or after is None]:  # forward from the stroke before
+            ref = owner[k]
+            sol = _solve_via(robot, seg.positions_mm[k], seg.rotations[k], flips, q_ref,
+                             ref.branch if ref is not None else None)
             if sol is None:
                 bad.append(k)
                 continue
-            q, b, fl, r = sol
-            qs.append(q)
-            rots.append(r)
-            flipped.append(fl)
-            branches.append(b)
-            q_prev = q
+            sols[k], q_ref = sol, sol[0]
+        q_ref = after.q[0] if after is not None else q_ref
+        for k in reversed([k for k in ks if owner[k] is after and after is not None]):  # back from the next
+            sol = _solve_via(robot, seg.positions_mm[k], seg.rotations[k], flips, q_ref, after.branch)
+            if sol is None:
+                bad.append(k)
+                continue
+            sols[k], q_ref = sol, sol[0]
         if bad:
             ik = inverse_kinematics(robot, poses_from(seg.positions_mm, seg.rotations))
             ok, reasons = _sample_reasons(robot, ik)
+            bad = sorted(bad)
             unreachable[i] = UnreachableSegment(i, seg.kind, seg.patch, seg.stroke, tuple(bad),
                                                 reasons[bad[0]] or "no in-limit IK solution", ok, reasons)
-        if not qs:
+        good = [k for k in ks if k in sols]
+        if not good:
             continue
-        good = [k for k in ends if k not in bad]
-        q = np.array(qs)
+        q = np.array([sols[k][0] for k in good])
         a5 = np.abs(q[:, 4])
         solved[i] = SegmentJoints(
             segment_index=i, kind=seg.kind, patch=seg.patch, stroke=seg.stroke, gun_on=seg.gun_on,
-            speed_mm_s=float(seg.speed_mm_s), positions_mm=seg.positions_mm[good], rotations=np.array(rots),
-            source_index=np.asarray(good, dtype=float), q=q, branch=branches[0],
-            limit_margin_rad=float(np.min(np.minimum(q - robot.lower_rad, robot.upper_rad - q))),
-            wrist_angle_rad=float(np.min(np.minimum(a5, math.pi - a5))), flipped=flipped[0])
+            speed_mm_s=float(seg.speed_mm_s), positions_mm=seg.positions_mm[good],
+            rotations=np.array([sols[k][3] for k in good]), source_index=np.asarray(good, dtype=float), q=q,
+            branch=sols[good[0]][1], limit_margin_rad=float(np.min(np.minimum(q - robot.lower_rad,
+                                                                              robot.upper_rad - q))),
+            wrist_angle_rad=float(np.min(np.minimum(a5, math.pi - a5))), flipped=sols[good[0]][2])
         last_via = (seg, good[-1])
     return JointPath(
         segments=tuple(solved[i] for i in sorted(solved)),

@@ -103,3 +103,43 @@ def raster_toolpath(panels: list[dict], step_mm: float = 20.0) -> ToolPath:
             segs.append(Segment("transition", pts, rots, np.nan, False, -1))
         segs.extend(part)
     return ToolPath(tuple(segs), meta={"synthetic": "raster"})
+
+
+def _gun_off(kind: str, points, ra: np.ndarray, rb: np.ndarray, patch: int = -1) -> Segment:
+    from scipy.spatial.transform import Rotation, Slerp
+
+    pts = np.vstack(points)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    frac = arc / arc[-1] if arc[-1] > 0 else np.linspace(0.0, 1.0, len(pts))
+    rots = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([ra, rb])))(frac).as_matrix()
+    return Segment(kind, pts, rots, np.nan, False, patch, -1)
+
+
+def straight_stroke(start_mm, end_mm, spray, speed_mm_s: float = 400.0, patch: int = 0, stroke: int = 0,
+                    step_mm: float = 20.0) -> Segment:
+    """A straight gun-on stroke from start_mm to end_mm (3,) mm, spraying along `spray` (3,)."""
+    pts = _line(start_mm, end_mm, step_mm)
+    rot = np.repeat(_frame(spray, np.subtract(end_mm, start_mm))[None], len(pts), axis=0)
+    return Segment("stroke", pts, rot, float(speed_mm_s), True, patch, stroke)
+
+
+def lifted_toolpath(strokes: list[Segment], home_mm, approach_mm: float = 100.0) -> ToolPath:
+    """Strokes joined as the planner joins patches (opl.planner.build_toolpath): an approach from the
+    home point via the first stroke's start lifted back along its spray axis by approach_mm, transitions
+    through both lifted ends, and a retreat via the last end lifted to the home point."""
+    home = np.asarray(home_mm, dtype=float)
+    segs: list[Segment] = []
+    prev = None
+    for s in strokes:
+        r0, p0 = s.rotations[0], s.positions_mm[0]
+        lift0 = p0 - approach_mm * r0[:, 2]
+        if prev is None:
+            segs.append(_gun_off("approach", [home, lift0, p0], r0, r0))
+        else:
+            r1, p1 = prev.rotations[-1], prev.positions_mm[-1]
+            segs.append(_gun_off("transition", [p1, p1 - approach_mm * r1[:, 2], lift0, p0], r1, r0))
+        segs.append(s)
+        prev = s
+    r1, p1 = prev.rotations[-1], prev.positions_mm[-1]
+    segs.append(_gun_off("retreat", [p1, p1 - approach_mm * r1[:, 2], home], r1, r1))
+    return ToolPath(tuple(segs), meta={"synthetic": "lifted"})

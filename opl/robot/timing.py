@@ -23,26 +23,28 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import ruckig
 import toppra
 import toppra.algorithm
 import toppra.constraint
 from scipy.spatial.transform import Rotation
 
 from opl.errors import ConfigError, TimingError
+from opl.robot.collision import DEFAULT_MARGIN_MM, ClearanceChecker
 from opl.robot.kinematics import (
+    CORNER_TOLERANCE_MM,
     FLIP_ABOUT_SPRAY,
     JointPath,
     SegmentJoints,
     forward_kinematics,
     solve_pose,
+    solve_waypoint,
 )
 from opl.robot.model import TIMING_LIMIT_FRACTION, RobotModel
+from opl.robot.moves import Chain, chain_moves, rest, ruckig_move
 
 DEFAULT_SAMPLE_RATE_HZ = 250.0
 # A stroke slower than this fraction of its commanded speed is reported as a shortfall.
 SPEED_TOLERANCE = 0.01
-_RUCKIG_OK = (ruckig.Result.Working, ruckig.Result.Finished)
 
 
 
@@ -92,6 +94,7 @@ class JointTrajectory:
     tcp_rotation: np.ndarray
     shortfalls: tuple[SpeedShortfall, ...] = ()
     sample_rate_hz: float = math.nan
+    moves: tuple = ()  # GunOffMove per gun-off stretch, in program order (empty when read from a CSV)
 
     def __post_init__(self) -> None:
         t = np.asarray(self.time_s, dtype=float)
@@ -265,72 +268,7 @@ def _shortfalls(robot: RobotModel, st: _StrokeTiming) -> list[SpeedShortfall]:
 
 
 # --------------------------------------------------------------------------------------------------
-# Moves: ruckig point-to-point (never with intermediate waypoints: that path calls a remote server)
-
-
-@dataclass(frozen=True)
-class _Move:
-    trajectory: ruckig.Trajectory
-
-    @property
-    def duration_s(self) -> float:
-        return float(self.trajectory.duration)
-
-    def evaluate(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        t = np.clip(np.asarray(t, dtype=float), 0.0, self.duration_s)
-        q, qd, qdd = (np.empty((len(t), 6)) for _ in range(3))
-        for k, tk in enumerate(t):
-            q[k], qd[k], qdd[k] = self.trajectory.at_time(float(tk))
-        return q, qd, qdd
-
-
-def _ruckig_input(robot: RobotModel, a, b) -> ruckig.InputParameter:
-    inp = ruckig.InputParameter(6)
-    inp.current_position, inp.current_velocity, inp.current_acceleration = (list(map(float, x)) for x in a)
-    inp.target_position, inp.target_velocity, inp.target_acceleration = (list(map(float, x)) for x in b)
-    inp.max_velocity = list(robot.velocity_rad_s * TIMING_LIMIT_FRACTION)
-    inp.max_acceleration = list(robot.acceleration_rad_s2 * TIMING_LIMIT_FRACTION)
-    inp.max_jerk = list(robot.jerk_rad_s3)
-    return inp
-
-
-def _ruckig_once(robot: RobotModel, start, target) -> _Move | None:
-    traj = ruckig.Trajectory(6)
-    try:
-        result = ruckig.Ruckig(6).calculate(_ruckig_input(robot, start, target), traj)
-    except ruckig.RuckigError:
-        return None
-    if result not in _RUCKIG_OK:
-        return None
-    ext = traj.position_extrema
-    lo = np.array([e.min for e in ext])
-    hi = np.array([e.max for e in ext])
-    if np.any(lo < robot.lower_rad - 1e-9) or np.any(hi > robot.upper_rad + 1e-9):
-        return None
-    return _Move(traj)
-
-
-def _clip_state(robot: RobotModel, state, zero_acceleration: bool = False):
-    """A joint state with velocity and acceleration just inside the move limits (ruckig is strict)."""
-    q, qd, qdd = (np.asarray(x, dtype=float) for x in state)
-    vmax = robot.velocity_rad_s * TIMING_LIMIT_FRACTION * (1 - 1e-6)
-    amax = robot.acceleration_rad_s2 * TIMING_LIMIT_FRACTION * (1 - 1e-6)
-    qdd = np.zeros(6) if zero_acceleration else np.clip(qdd, -amax, amax)
-    return q, np.clip(qd, -vmax, vmax), qdd
-
-
-def ruckig_move(robot: RobotModel, start, target) -> _Move | None:
-    """Jerk-limited move between joint states (q, qd, qdd) (each (6,)), or None if ruckig finds none or
-    the move would leave the joint position limits. Retries with zero end accelerations."""
-    move = _ruckig_once(robot, _clip_state(robot, start), _clip_state(robot, target))
-    if move is None and (np.any(start[2]) or np.any(target[2])):
-        move = _ruckig_once(robot, _clip_state(robot, start, True), _clip_state(robot, target, True))
-    return move
-
-
-def _rest(q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    q = np.asarray(q, dtype=float)
-    return q, np.zeros(6), np.zeros(6)
+# Moves: ruckig point-to-point, chained through waypoints (opl.robot.moves)
 
 
 def transition_time_s(robot: RobotModel, pose_from, pose_to, q_from=None,
@@ -354,7 +292,7 @@ def transition_time_s(robot: RobotModel, pose_from, pose_to, q_from=None,
         except Exception as exc:  # KinematicsError: try the other orientation
             error = exc
             continue
-        move = ruckig_move(robot, _rest(qa), _rest(qb))
+        move = ruckig_move(robot, rest(qa), rest(qb))
         if move is not None:
             best = min(best, move.duration_s)
     if math.isinf(best):
@@ -368,84 +306,268 @@ def transition_time_s(robot: RobotModel, pose_from, pose_to, q_from=None,
 # The whole program
 
 
-def _anchors(joint_path: JointPath, q_start, q_end) -> list:
-    """Stroke segments and rest vias (6,) in program order."""
-    items: list = [np.asarray(q_start, dtype=float)]
+@dataclass(frozen=True)
+class GunOffMove:
+    """One gun-off stretch of the program: from a stroke (or the program's start) to the next stroke
+    (or the program's end), through its waypoints.
+
+    after_stroke / before_stroke: (patch, stroke) of the strokes around it, None at the program's
+    start / end. segments: the tool-path segment indices whose waypoints it visits. start_s, duration_s:
+    where it lies in the program. waypoints: how many it passes through (at rest or moving).
+    route: "planned" (the tool path's waypoints), "lift x2" (lifted twice as far back along the
+    spray axis), "lift x2 via home" / "lift x4 via home" (and through the robot's home configuration).
+    checked: whether it was checked against the obstacles; contact_samples: checked samples (at
+    CLEARANCE_CHECK_RATE_HZ, its end states excluded) with a link within the margin; min_distance_mm:
+    the closest of them (inf when none).
+    """
+
+    after_stroke: tuple[int, int] | None
+    before_stroke: tuple[int, int] | None
+    segments: tuple[int, ...]
+    start_s: float
+    duration_s: float
+    waypoints: int
+    route: str = "planned"
+    checked: bool = False
+    contact_samples: int = 0
+    min_distance_mm: float = math.inf
+
+    @property
+    def message(self) -> str:
+        a = "start" if self.after_stroke is None else f"stroke {self.after_stroke[1]} of patch {self.after_stroke[0]}"
+        b = "end" if self.before_stroke is None else f"stroke {self.before_stroke[1]} of patch {self.before_stroke[0]}"
+        text = (f"gun-off move from {a} to {b} (t = {self.start_s:.2f}-{self.start_s + self.duration_s:.2f} s, "
+                f"{self.waypoints} waypoints, {self.route})")
+        if self.contact_samples:
+            text += f": {self.contact_samples} samples within the margin, closest {self.min_distance_mm:+.1f} mm"
+        return text
+
+
+# Gun-off moves are checked against obstacles at this rate (s^-1).
+CLEARANCE_CHECK_RATE_HZ = 100.0
+# The lift (mm) of a retried move where the tool path gives none (the planner's default approach_mm).
+DEFAULT_LIFT_MM = 100.0
+# Retried routes: (name, lift multiple, via the robot's home configuration).
+RETRY_ROUTES = (("lift x2", 2.0, False), ("lift x2 via home", 2.0, True), ("lift x4 via home", 4.0, True))
+
+
+@dataclass
+class _Gap:
+    """The gun-off stretch between strokes `before` and `after` (indices into the program's strokes)."""
+
+    vias: list  # (q (6,), position_mm (3,), rotation (3, 3), segment index)
+    before: int | None = None
+    after: int | None = None
+
+
+def _program(joint_path: JointPath) -> tuple[list[SegmentJoints], list[_Gap]]:
+    """Strokes in order and the len(strokes) + 1 gaps around them, each with its gun-off waypoints."""
+    strokes: list[SegmentJoints] = []
+    gaps = [_Gap([])]
     for seg in joint_path.segments:
         if seg.kind == "stroke":
-            items.append(seg)
+            gaps[-1].after = len(strokes)
+            strokes.append(seg)
+            gaps.append(_Gap([], before=len(strokes) - 1))
         else:
-            items.extend(np.asarray(q, dtype=float) for q in seg.q)
-    if q_end is not None:
-        items.append(np.asarray(q_end, dtype=float))
-    out: list = []
-    for it in items:  # drop a via equal to the previous via
-        if out and not isinstance(it, SegmentJoints) and not isinstance(out[-1], SegmentJoints):
-            if np.allclose(it, out[-1], atol=1e-9):
-                continue
-        out.append(it)
-    return out
+            for k in range(len(seg.q)):
+                via = (np.asarray(seg.q[k], dtype=float), seg.positions_mm[k], seg.rotations[k], seg.segment_index)
+                if not (gaps[-1].vias and np.allclose(via[0], gaps[-1].vias[-1][0], atol=1e-9)):
+                    gaps[-1].vias.append(via)
+    return strokes, gaps
+
+
+def _lift_of(position_mm, stroke_end: tuple[np.ndarray, np.ndarray]) -> float:
+    """How far `position_mm` lies back along the spray axis of a stroke end (position, rotation), or 0
+    if it is not on that axis (within CORNER_TOLERANCE_MM)."""
+    p, r = stroke_end
+    d = np.asarray(position_mm, dtype=float) - p
+    along = -float(d @ r[:, 2])
+    off = float(np.linalg.norm(d + along * r[:, 2]))
+    return along if along > 0 and off < CORNER_TOLERANCE_MM else 0.0
 
 
 def time_joint_path(robot: RobotModel, joint_path: JointPath,
                     sample_rate_hz: float = DEFAULT_SAMPLE_RATE_HZ, q_start=None,
-                    end_at_home: bool = True) -> JointTrajectory:
+                    end_at_home: bool = True, part_mesh=None, floor: bool | None = None,
+                    margin_mm: float = DEFAULT_MARGIN_MM) -> JointTrajectory:
     """Time `joint_path` into one JointTrajectory sampled every 1 / sample_rate_hz seconds.
 
     The program starts at rest at `q_start` (default: home) and ends at rest at home (or at its last
     pose when `end_at_home` is False). Strokes keep their commanded tool speed except where a joint
-    limit forbids it (JointTrajectory.shortfalls). Raises TimingError if a piece cannot be timed.
+    limit forbids it (JointTrajectory.shortfalls). Gun-off moves pass through the joint path's waypoints
+    (opl.robot.moves). With `part_mesh` (trimesh-like, world mm) each gun-off move is checked against
+    it and the floor (`floor`, default: with a part) at CLEARANCE_CHECK_RATE_HZ; a move with a link
+    within `margin_mm` is re-planned along RETRY_ROUTES and the route with the fewest contacts kept
+    (JointTrajectory.moves says which, and what remains). Raises TimingError if a piece cannot be timed.
     """
     if not (math.isfinite(sample_rate_hz) and sample_rate_hz > 0):
         raise ConfigError(f"sample_rate_hz = {sample_rate_hz} must be > 0")
     q_start = robot.home_q_rad if q_start is None else np.asarray(q_start, dtype=float)
     if not robot.within_limits(q_start)[0]:
         raise ConfigError(f"q_start = {np.round(q_start, 4).tolist()} rad is outside the joint limits")
-    anchors = _anchors(joint_path, q_start, robot.home_q_rad if end_at_home else None)
-    strokes = [k for k, a in enumerate(anchors) if isinstance(a, SegmentJoints)]
-    # Joins between consecutive anchors: at the commanded speed unless no move can join them at it;
-    # then the join speed is halved (down to rest) on the stroke side(s).
-    moving = {k: [1.0, 1.0 if k + 1 < len(anchors) else 0.0] for k in strokes}
-    timed: dict[int, _StrokeTiming] = {}
+    strokes, gaps = _program(joint_path)
+    # Program ends: from rest at q_start; to rest at home, or at the last waypoint, or the last stroke's end.
+    first, last = gaps[0], gaps[-1]
+    if first.vias and np.allclose(first.vias[0][0], q_start, atol=1e-9):
+        first.vias = first.vias[1:]
+    target_end = None
+    if end_at_home:
+        target_end = rest(robot.home_q_rad)
+        if last.vias and np.allclose(last.vias[-1][0], robot.home_q_rad, atol=1e-9):
+            last.vias = last.vias[:-1]
+    elif last.vias:
+        target_end = rest(last.vias[-1][0])
+        last.vias = last.vias[:-1]
+    # Joins with the strokes: at the commanded speed unless no move can join them at it; then the join
+    # speed is halved (down to rest) on the stroke side(s).
+    moving = {k: [1.0, 1.0] for k in range(len(strokes))}
+    if strokes and target_end is None:
+        moving[len(strokes) - 1][1] = 0.0
+    timed = {k: time_stroke(robot, strokes[k], *moving[k]) for k in range(len(strokes))}
 
-    def state(k: int, at_end: bool):
-        a = anchors[k]
-        return timed[k].state(at_end) if isinstance(a, SegmentJoints) else _rest(a)
+    def ends(g: int):
+        gap = gaps[g]
+        start = rest(q_start) if gap.before is None else timed[gap.before].state(True)
+        end = target_end if gap.after is None else timed[gap.after].state(False)
+        return start, end
 
-    for k in strokes:
-        timed[k] = time_stroke(robot, anchors[k], *moving[k])
-    pieces: list = []
-    for attempt in range(6 * len(anchors) + 2):
-        pieces, retry = [], False
-        for k in range(len(anchors)):
-            if k > 0:
-                move = ruckig_move(robot, state(k - 1, True), state(k, False))
-                if move is None:
-                    # Fall back to stopping at the join: re-time the neighbouring strokes to end/start at rest.
-                    changed = False
-                    for kk, side in ((k - 1, 1), (k, 0)):
-                        if kk in moving and moving[kk][side] > 0.0:
-                            moving[kk][side] = 0.5 * moving[kk][side] if moving[kk][side] > 0.1 else 0.0
-                            timed[kk] = time_stroke(robot, anchors[kk], *moving[kk])
-                            changed = True
-                    if not changed:
-                        raise TimingError(f"no jerk-limited move found between program steps {k - 1} and {k} "
-                                          f"(q {np.round(state(k - 1, True)[0], 3).tolist()} -> "
-                                          f"{np.round(state(k, False)[0], 3).tolist()} rad)")
-                    retry = True
-                    break
-                if move.duration_s > 0:
-                    pieces.append((move, False, -1))
-            if k in timed:
-                seg = anchors[k]
-                pieces.append((timed[k], seg.gun_on, seg.patch if seg.gun_on else -1))
+    chains: dict[int, Chain] = {}
+    for attempt in range(6 * len(gaps) + 2):
+        chains, retry = {}, False
+        for g, gap in enumerate(gaps):
+            start, end = ends(g)
+            if end is None:
+                continue
+            chain = chain_moves(robot, start, [v[0] for v in gap.vias], end)
+            if chain is None:
+                # Fall back to stopping at the join: re-time the neighbouring strokes to end/start at rest.
+                changed = False
+                for kk, side in ((gap.before, 1), (gap.after, 0)):
+                    if kk is not None and moving[kk][side] > 0.0:
+                        moving[kk][side] = 0.5 * moving[kk][side] if moving[kk][side] > 0.1 else 0.0
+                        timed[kk] = time_stroke(robot, strokes[kk], *moving[kk])
+                        changed = True
+                if not changed:
+                    raise TimingError(f"no jerk-limited move found from {np.round(start[0], 3).tolist()} rad "
+                                      f"through {len(gap.vias)} waypoints to {np.round(end[0], 3).tolist()} rad")
+                retry = True
+                break
+            chains[g] = chain
         if not retry:
             break
-    shortfalls = tuple(sf for k in strokes for sf in _shortfalls(robot, timed[k]))
-    return _sample(robot, pieces, q_start, sample_rate_hz, shortfalls)
+    routes = {g: "planned" for g in chains}
+    found: dict[int, tuple[int, float]] = {}
+    has_obstacles = part_mesh is not None or bool(floor)
+    if has_obstacles and chains:
+        use_floor = part_mesh is not None if floor is None else bool(floor)
+        with ClearanceChecker(robot, part_mesh=part_mesh, floor=use_floor, margin_mm=margin_mm) as checker:
+            lift_default = _planned_lift(strokes, gaps) or DEFAULT_LIFT_MM
+            for g, chain in chains.items():
+                found[g] = _chain_contacts(checker, chain)
+                if found[g][0] == 0:
+                    continue
+                start, end = ends(g)
+                for name, vias in _retry_routes(robot, strokes, gaps[g], lift_default):
+                    alt = chain_moves(robot, start, vias, end)
+                    if alt is None:
+                        continue
+                    got = _chain_contacts(checker, alt, limit=found[g][0])
+                    if (got[0], -got[1]) < (found[g][0], -found[g][1]):
+                        chains[g], routes[g], found[g] = alt, name, got
+                    if got[0] == 0:
+                        break
+    pieces: list = []
+    reports: list[GunOffMove] = []
+    clock = 0.0
+    for g, gap in enumerate(gaps):
+        if g in chains:
+            chain = chains[g]
+            pieces += [(m, False, -1) for m in chain.moves if m.duration_s > 0]
+            count, dmin = found.get(g, (0, math.inf))
+            reports.append(GunOffMove(
+                after_stroke=None if gap.before is None else (strokes[gap.before].patch, strokes[gap.before].stroke),
+                before_stroke=None if gap.after is None else (strokes[gap.after].patch, strokes[gap.after].stroke),
+                segments=tuple(sorted({v[3] for v in gap.vias})), start_s=clock, duration_s=chain.duration_s,
+                waypoints=len(chain.moves) - 1, route=routes[g], checked=g in found, contact_samples=count,
+                min_distance_mm=dmin))
+            clock += chain.duration_s
+        if gap.after is not None:
+            seg = strokes[gap.after]
+            pieces.append((timed[gap.after], seg.gun_on, seg.patch if seg.gun_on else -1))
+            clock += timed[gap.after].duration_s
+    shortfalls = tuple(sf for k in range(len(strokes)) for sf in _shortfalls(robot, timed[k]))
+    return _sample(robot, pieces, q_start, sample_rate_hz, shortfalls, tuple(reports))
 
 
-def _sample(robot: RobotModel, pieces: list, q_start, rate: float, shortfalls) -> JointTrajectory:
+def _planned_lift(strokes: list[SegmentJoints], gaps: list[_Gap]) -> float:
+    """The largest lift (mm) of any waypoint behind the stroke end it leaves or enters (0 if none)."""
+    best = 0.0
+    for gap in gaps:
+        for v in gap.vias:
+            if gap.before is not None:
+                s = strokes[gap.before]
+                best = max(best, _lift_of(v[1], (s.positions_mm[-1], s.rotations[-1])))
+            if gap.after is not None:
+                s = strokes[gap.after]
+                best = max(best, _lift_of(v[1], (s.positions_mm[0], s.rotations[0])))
+    return best
+
+
+def _retry_routes(robot: RobotModel, strokes: list[SegmentJoints], gap: _Gap, lift_default: float):
+    """(name, waypoints (k, 6)) of the RETRY_ROUTES for one gap, those whose lifted points are reachable."""
+    ends = []
+    lift = 0.0
+    if gap.before is not None:
+        s = strokes[gap.before]
+        ends.append((s, s.positions_mm[-1], s.rotations[-1], s.q[-1]))
+    if gap.after is not None:
+        s = strokes[gap.after]
+        ends.append((s, s.positions_mm[0], s.rotations[0], s.q[0]))
+    on_axis = []
+    for v in gap.vias:
+        lifts = [_lift_of(v[1], (p, r)) for _, p, r, _ in ends]
+        on_axis.append(max(lifts, default=0.0) > 0)
+        lift = max([lift] + lifts)
+    lift = lift or lift_default
+    fixed = [v[0] for v, ax in zip(gap.vias, on_axis) if not ax]
+    for name, factor, via_home in RETRY_ROUTES:
+        lifted = []
+        for s, p, r, q in ends:
+            sol = solve_waypoint(robot, p - factor * lift * r[:, 2], r, q, prefer_branch=s.branch)
+            lifted.append(None if sol is None else sol[0])
+        if any(q is None for q in lifted):
+            continue
+        exit_ = lifted[:1] if gap.before is not None else []
+        entry = lifted[-1:] if gap.after is not None else []
+        middle = [robot.home_q_rad] if via_home else fixed
+        vias = []
+        for q in exit_ + middle + entry:
+            if not (vias and np.allclose(q, vias[-1], atol=1e-9)):
+                vias.append(np.asarray(q, dtype=float))
+        yield name, np.array(vias).reshape(-1, 6)
+
+
+def _chain_contacts(checker: ClearanceChecker, chain: Chain, limit: int | None = None) -> tuple[int, float]:
+    """(samples with a contact, closest distance mm) along a chain at CLEARANCE_CHECK_RATE_HZ, its end
+    states excluded; stops counting past `limit`."""
+    n = int(math.ceil(chain.duration_s * CLEARANCE_CHECK_RATE_HZ))
+    if n < 2:
+        return 0, math.inf
+    t = np.linspace(0.0, chain.duration_s, n + 1)[1:-1]
+    q, _, _ = chain.evaluate(t)
+    count, dmin = 0, math.inf
+    for qi in q:
+        cs = checker.contacts(qi)
+        if cs:
+            count += 1
+            dmin = min(dmin, min(c.distance_mm for c in cs))
+            if limit is not None and count > limit:
+                break
+    return count, dmin
+
+
+def _sample(robot: RobotModel, pieces: list, q_start, rate: float, shortfalls, moves=()) -> JointTrajectory:
     durations = np.array([p[0].duration_s for p in pieces])
     starts = np.concatenate([[0.0], np.cumsum(durations)])
     total = float(starts[-1])
@@ -470,4 +592,4 @@ def _sample(robot: RobotModel, pieces: list, q_start, rate: float, shortfalls) -
     poses = forward_kinematics(robot, q)
     return JointTrajectory(time_s=t, q=q, qd=qd, qdd=qdd, gun_on=gun, patch=patch,
                            tcp_position_mm=poses[:, :3, 3], tcp_rotation=poses[:, :3, :3],
-                           shortfalls=shortfalls, sample_rate_hz=rate)
+                           shortfalls=shortfalls, sample_rate_hz=rate, moves=moves)

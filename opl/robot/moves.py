@@ -1,0 +1,250 @@
+"""Gun-off moves: ruckig jerk-limited point-to-point joint moves, chained through waypoints.
+
+A chain goes from a joint state (q, qd, qdd), through waypoint configurations (k, 6), to a target
+state. Each leg is one community-ruckig point-to-point calculation; ruckig's own intermediate-waypoint
+feature is never used (the community version sends such problems to a remote server).
+
+Waypoints are first visited at rest. Then pass-through velocities are tried: per joint, the harmonic
+mean of the mean velocities of the two legs around the waypoint (zero where the joint reverses or stops
+there, as in monotone cubic interpolation), scaled by PASS_THROUGH_SCALES and refined once with the new
+leg durations; a candidate is kept only if every leg exists, stays inside the position limits, no joint
+swings past the range spanned by its leg's ends by more than the rest chain does plus
+PASS_THROUGH_OVERSHOOT_RAD, and the chain is faster. The waypoints themselves are always reached exactly
+(a leg ends at its waypoint's configuration).
+
+Limits: TIMING_LIMIT_FRACTION of the velocity and acceleration limits, and the jerk limit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import ruckig
+
+from opl.robot.model import TIMING_LIMIT_FRACTION, RobotModel
+
+_RUCKIG_OK = (ruckig.Result.Working, ruckig.Result.Finished)
+# Pass-through velocity candidates: multiples of the harmonic-mean leg velocity.
+PASS_THROUGH_SCALES = (1.0, 1.6)
+# How far (rad) a joint may swing beyond its leg's ends in a pass-through chain, beyond the rest chain.
+PASS_THROUGH_OVERSHOOT_RAD = 0.01
+# The search over pass-through velocities: candidate values (fractions of the velocity limit) per joint
+# and waypoint, and how many sweeps over all of them.
+SEARCH_FRACTIONS = (-0.5, -0.2, 0.0, 0.2, 0.5)
+SEARCH_SWEEPS = 1
+
+
+@dataclass(frozen=True)
+class Move:
+    """One ruckig trajectory between two joint states; `evaluate(t)` gives q, qd, qdd (m, 6)."""
+
+    trajectory: ruckig.Trajectory
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.trajectory.duration)
+
+    def evaluate(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = np.clip(np.asarray(t, dtype=float), 0.0, self.duration_s)
+        q, qd, qdd = (np.empty((len(t), 6)) for _ in range(3))
+        for k, tk in enumerate(t):
+            q[k], qd[k], qdd[k] = self.trajectory.at_time(float(tk))
+        return q, qd, qdd
+
+    def extrema(self) -> tuple[np.ndarray, np.ndarray]:
+        """(6,) lowest and highest position of each joint along the move (rad)."""
+        ext = self.trajectory.position_extrema
+        return np.array([e.min for e in ext]), np.array([e.max for e in ext])
+
+
+def rest(q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The joint state at rest at q (6,)."""
+    q = np.asarray(q, dtype=float)
+    return q, np.zeros(6), np.zeros(6)
+
+
+def _ruckig_input(robot: RobotModel, a, b) -> ruckig.InputParameter:
+    inp = ruckig.InputParameter(6)
+    inp.current_position, inp.current_velocity, inp.current_acceleration = (list(map(float, x)) for x in a)
+    inp.target_position, inp.target_velocity, inp.target_acceleration = (list(map(float, x)) for x in b)
+    inp.max_velocity = list(robot.velocity_rad_s * TIMING_LIMIT_FRACTION)
+    inp.max_acceleration = list(robot.acceleration_rad_s2 * TIMING_LIMIT_FRACTION)
+    inp.max_jerk = list(robot.jerk_rad_s3)
+    return inp
+
+
+def _ruckig_once(robot: RobotModel, start, target) -> Move | None:
+    traj = ruckig.Trajectory(6)
+    try:
+        result = ruckig.Ruckig(6).calculate(_ruckig_input(robot, start, target), traj)
+    except ruckig.RuckigError:
+        return None
+    if result not in _RUCKIG_OK:
+        return None
+    move = Move(traj)
+    lo, hi = move.extrema()
+    if np.any(lo < robot.lower_rad - 1e-9) or np.any(hi > robot.upper_rad + 1e-9):
+        return None
+    return move
+
+
+def _clip_state(robot: RobotModel, state, zero_acceleration: bool = False):
+    """A joint state with velocity and acceleration just inside the move limits (ruckig is strict)."""
+    q, qd, qdd = (np.asarray(x, dtype=float) for x in state)
+    vmax = robot.velocity_rad_s * TIMING_LIMIT_FRACTION * (1 - 1e-6)
+    amax = robot.acceleration_rad_s2 * TIMING_LIMIT_FRACTION * (1 - 1e-6)
+    qdd = np.zeros(6) if zero_acceleration else np.clip(qdd, -amax, amax)
+    return q, np.clip(qd, -vmax, vmax), qdd
+
+
+def ruckig_move(robot: RobotModel, start, target) -> Move | None:
+    """Jerk-limited move between joint states (q, qd, qdd) (each (6,)), or None if ruckig finds none or
+    the move would leave the joint position limits. Retries with zero end accelerations."""
+    move = _ruckig_once(robot, _clip_state(robot, start), _clip_state(robot, target))
+    if move is None and (np.any(start[2]) or np.any(target[2])):
+        move = _ruckig_once(robot, _clip_state(robot, start, True), _clip_state(robot, target, True))
+    return move
+
+
+@dataclass(frozen=True)
+class Chain:
+    """Moves from a start state through waypoints to a target state, in order.
+
+    moves: one per leg (len(waypoints) + 1). pass_through_rad_s: (k, 6) the velocities at the
+    waypoints (zeros where visited at rest).
+    """
+
+    moves: tuple[Move, ...]
+    pass_through_rad_s: np.ndarray
+
+    @property
+    def duration_s(self) -> float:
+        return float(sum(m.duration_s for m in self.moves))
+
+    def evaluate(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """q, qd, qdd (m, 6) at times t (m,) from the chain's start."""
+        t = np.asarray(t, dtype=float)
+        starts = np.concatenate([[0.0], np.cumsum([m.duration_s for m in self.moves])])
+        which = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(self.moves) - 1)
+        q, qd, qdd = (np.empty((len(t), 6)) for _ in range(3))
+        for k, m in enumerate(self.moves):
+            sel = which == k
+            if sel.any():
+                q[sel], qd[sel], qdd[sel] = m.evaluate(t[sel] - starts[k])
+        return q, qd, qdd
+
+
+def _legs(robot: RobotModel, states: list) -> list[Move] | None:
+    legs = []
+    for a, b in zip(states[:-1], states[1:]):
+        m = ruckig_move(robot, a, b)
+        if m is None:
+            return None
+        legs.append(m)
+    return legs
+
+
+def _overshoot(legs: list[Move], points: np.ndarray) -> np.ndarray:
+    """(legs, 6) how far each joint swings beyond the range of its leg's end positions (rad)."""
+    out = np.empty((len(legs), 6))
+    for i, m in enumerate(legs):
+        lo, hi = m.extrema()
+        a, b = points[i], points[i + 1]
+        out[i] = np.maximum(np.minimum(a, b) - lo, hi - np.maximum(a, b)).clip(min=0.0)
+    return out
+
+
+def pass_through_velocities(robot: RobotModel, points: np.ndarray, durations, scale: float = 1.0) -> np.ndarray:
+    """(k, 6) joint velocities at the k = len(points) - 2 interior points of a chain.
+
+    points (k + 2, 6) rad: start, waypoints, target; durations (k + 1,) s of the legs between them.
+    Per joint the harmonic mean of the legs' mean velocities (0 where their signs differ), times
+    `scale`, within the move velocity limit.
+    """
+    points = np.asarray(points, dtype=float)
+    dt = np.maximum(np.asarray(durations, dtype=float), 1e-9)[:, None]
+    slope = np.diff(points, axis=0) / dt
+    s1, s2 = slope[:-1], slope[1:]
+    same = s1 * s2 > 0
+    v = np.where(same, 2.0 * s1 * s2 / np.where(same, s1 + s2, 1.0), 0.0) * scale
+    vmax = robot.velocity_rad_s * TIMING_LIMIT_FRACTION * (1 - 1e-6)
+    return np.clip(v, -vmax, vmax)
+
+
+def _search_velocities(robot: RobotModel, start, wps: np.ndarray, target, v0: np.ndarray, allowed: np.ndarray,
+                       points: np.ndarray):
+    """Coordinate search over the pass-through velocities (k, 6) from v0 for the shortest chain whose legs
+    keep within `allowed` overshoot (legs, 6). Returns (legs, v) or None if v0 itself is infeasible."""
+    vmax = robot.velocity_rad_s * TIMING_LIMIT_FRACTION * (1 - 1e-6)
+    k = len(wps)
+
+    def state(i, v):  # joint state at chain point i (0: start, k + 1: target)
+        if i == 0:
+            return start
+        if i == k + 1:
+            return target
+        return wps[i - 1], v[i - 1], np.zeros(6)
+
+    def leg(i, v):  # leg i (from point i to i + 1), or None if missing or overshooting
+        m = ruckig_move(robot, state(i, v), state(i + 1, v))
+        if m is None:
+            return None
+        lo, hi = m.extrema()
+        a, b = points[i], points[i + 1]
+        over = np.maximum(np.minimum(a, b) - lo, hi - np.maximum(a, b))
+        return None if np.any(over > allowed[i]) else m
+
+    v = v0.copy()
+    legs = [leg(i, v) for i in range(k + 1)]
+    if any(m is None for m in legs):
+        return None
+    for _ in range(SEARCH_SWEEPS):
+        improved = False
+        for i in range(k):
+            for j in range(6):
+                here = legs[i].duration_s + legs[i + 1].duration_s
+                best = None
+                for f in SEARCH_FRACTIONS:
+                    trial = v.copy()
+                    trial[i, j] = f * vmax[j]
+                    if abs(trial[i, j] - v[i, j]) < 1e-9:
+                        continue
+                    a, b = leg(i, trial), leg(i + 1, trial)
+                    if a is None or b is None:
+                        continue
+                    d = a.duration_s + b.duration_s
+                    if d < here - 1e-6:
+                        here, best = d, (trial[i, j], a, b)
+                if best is not None:
+                    v[i, j], legs[i], legs[i + 1] = best
+                    improved = True
+        if not improved:
+            break
+    return legs, v
+
+
+def chain_moves(robot: RobotModel, start, waypoints, target, pass_through: bool = True) -> Chain | None:
+    """The fastest verified chain from `start` through `waypoints` (k, 6) to `target` (module docstring),
+    or None if no leg sequence exists even with the waypoints visited at rest."""
+    wps = np.asarray(waypoints, dtype=float).reshape(-1, 6)
+    points = np.vstack([np.asarray(start[0], dtype=float)[None], wps, np.asarray(target[0], dtype=float)[None]])
+    legs = _legs(robot, [start] + [rest(q) for q in wps] + [target])
+    if legs is None:
+        return None
+    best = Chain(tuple(legs), np.zeros((len(wps), 6)))
+    if not pass_through or not len(wps):
+        return best
+    allowed = _overshoot(legs, points) + PASS_THROUGH_OVERSHOOT_RAD
+    rest_durations = [m.duration_s for m in legs]
+    seeds = [np.zeros((len(wps), 6))]
+    for scale in PASS_THROUGH_SCALES:
+        seeds.append(pass_through_velocities(robot, points, rest_durations, scale))
+    for v0 in seeds:
+        got = _search_velocities(robot, start, wps, target, v0, allowed, points)
+        if got is None:
+            continue
+        chain = Chain(tuple(got[0]), got[1])
+        if chain.duration_s < best.duration_s - 1e-9:
+            best = chain
+    return best
