@@ -1,0 +1,70 @@
+"""Gun-off move chains: waypoints reached exactly, limits kept, pass-through never slower than rest."""
+
+import numpy as np
+import pytest
+
+from opl.robot.moves import chain_moves, pass_through_velocities, rest, ruckig_move
+
+TOL = 1e-6
+
+
+def _limits_hold(robot, chain, rate=500.0):
+    t = np.linspace(0.0, chain.duration_s, max(3, int(chain.duration_s * rate)))
+    q, qd, qdd = chain.evaluate(t)
+    assert np.all(q >= robot.lower_rad - TOL) and np.all(q <= robot.upper_rad + TOL)
+    assert np.all(np.abs(qd) <= robot.velocity_rad_s * (1 + TOL))
+    assert np.all(np.abs(qdd) <= robot.acceleration_rad_s2 * (1 + TOL))
+
+
+def test_pass_through_velocity_is_the_harmonic_mean_or_zero(robot):
+    points = np.zeros((3, 6))
+    points[1, 0], points[2, 0] = 1.0, 3.0  # j1: slopes 1 and 2 rad/s -> 2 * 1 * 2 / 3
+    points[1, 1], points[2, 1] = 0.5, 0.2  # j2 reverses: 0
+    v = pass_through_velocities(robot, points, [1.0, 1.0])
+    assert v.shape == (1, 6)
+    assert v[0, 0] == pytest.approx(4.0 / 3.0)
+    assert v[0, 1] == 0.0 and np.all(v[0, 2:] == 0.0)
+    fast = pass_through_velocities(robot, points * 100.0, [1.0, 1.0])
+    assert np.all(np.abs(fast) <= robot.velocity_rad_s)
+
+
+def test_chain_reaches_every_waypoint_and_keeps_the_limits(robot):
+    q0 = robot.home_q_rad
+    wps = q0 + np.array([[0.3, 0.1, -0.1, 0.2, 0.1, 0.4],
+                         [0.7, 0.2, -0.2, 0.5, 0.2, 0.9],
+                         [1.0, 0.1, -0.3, 0.6, 0.1, 1.5]])
+    target = q0 + np.array([1.2, -0.1, -0.2, 0.4, 0.0, 1.8])
+    chain = chain_moves(robot, rest(q0), wps, rest(target))
+    slow = chain_moves(robot, rest(q0), wps, rest(target), pass_through=False)
+    assert len(chain.moves) == len(wps) + 1
+    ends = np.cumsum([m.duration_s for m in chain.moves])
+    q_end, _, _ = chain.evaluate(ends)
+    np.testing.assert_allclose(q_end[:-1], wps, atol=1e-9)  # each waypoint at the end of its leg
+    np.testing.assert_allclose(q_end[-1], target, atol=1e-9)
+    _limits_hold(robot, chain)
+    _limits_hold(robot, slow)
+    # j1 and j6 move one way all along: they pass the waypoints moving, and the chain is faster.
+    assert np.all(slow.pass_through_rad_s == 0.0)
+    assert np.all(np.abs(chain.pass_through_rad_s[:, [0, 5]]) > 0.05)
+    assert chain.duration_s < 0.9 * slow.duration_s
+
+
+def test_chain_from_a_moving_state_and_without_waypoints(robot):
+    q0 = robot.home_q_rad
+    start = (q0, np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.3]), np.zeros(6))
+    target = rest(q0 + 0.4)
+    chain = chain_moves(robot, start, np.zeros((0, 6)), target)
+    direct = ruckig_move(robot, start, target)
+    assert len(chain.moves) == 1 and chain.duration_s == pytest.approx(direct.duration_s)
+    q, qd, _ = chain.evaluate(np.array([0.0]))
+    np.testing.assert_allclose(q[0], q0, atol=1e-12)
+    np.testing.assert_allclose(qd[0], start[1], atol=1e-9)
+    _limits_hold(robot, chain)
+
+
+def test_move_past_a_joint_limit_is_refused(robot):
+    q = robot.home_q_rad.copy()
+    q[0] = robot.upper_rad[0] - 0.01
+    start = (q, np.array([3.0, 0.0, 0.0, 0.0, 0.0, 0.0]), np.zeros(6))  # j1 at 3 rad/s, 0.01 rad from its limit
+    assert ruckig_move(robot, start, rest(q)) is None  # it cannot stop before the limit
+    assert chain_moves(robot, start, np.zeros((0, 6)), rest(q)) is None
