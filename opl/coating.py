@@ -62,7 +62,7 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 from scipy.spatial.transform import Rotation
 
-from .deposition import deposition_rate
+from .deposition import deposition_rate, rate_in_gun_frame
 from .errors import ConfigError, GeometryError
 from .gun import EllipticalBetaGun, GunModel, ParabolicGun
 from .surface_samples import SurfaceSamples
@@ -792,7 +792,8 @@ class _Engine:
             return
         pose_k = pose[q_idx]
         sid = tree.sample_id[leaf[q_idx], l_idx]
-        rate = deposition_rate(self.gun, np.zeros(3), np.eye(3), local[q_idx, :, l_idx], normal[q_idx, :, l_idx])
+        rate = rate_in_gun_frame(self.gun, x[q_idx, l_idx], y[q_idx, l_idx], h[q_idx, l_idx],
+                                 normal[q_idx, 0, l_idx], normal[q_idx, 1, l_idx], normal[q_idx, 2, l_idx])
         if self.occluder is not None:
             ray = np.flatnonzero(self.needs_ray[sid] & (rate > 0))
             if len(ray):

@@ -53,17 +53,25 @@ def deposition_rate(
     frame = frame.reshape(-1, 3, 3)
     pts = np.asarray(points_mm, dtype=float)
     nrm = np.asarray(normals, dtype=float)
-    # ray from apex to each point, in each gun frame: (m, n, 3) -> local coordinates (x, y, axial)
-    ray = pts[None, :, :] - apex[:, None, :]
-    local = np.einsum("mnk,mkj->mnj", ray, frame)
-    h_s = local[..., 2]
-    dist = np.linalg.norm(ray, axis=-1)
-    front = h_s > 1e-9
-    h_safe = np.where(front, h_s, 1.0)
-    scale = gun.standoff_mm / h_safe
-    q = gun.rate_plane(local[..., 0] * scale, local[..., 1] * scale)
-    cos_theta = h_safe / np.where(dist > 0, dist, 1.0)
-    cos_eta = -np.einsum("mnk,nk->mn", ray, nrm) / np.where(dist > 0, dist, 1.0)
-    ok = front & (cos_eta > 0) & (q > 0)
-    rate = np.where(ok, q * scale**2 * np.clip(cos_eta, 0.0, None) / cos_theta, 0.0)
+    # ray from apex to each point and the normals, in each gun frame: (m, n, 3) local coordinates
+    local = np.einsum("mnk,mkj->mnj", pts[None, :, :] - apex[:, None, :], frame)
+    n_local = np.einsum("nk,mkj->mnj", nrm, frame)
+    rate = rate_in_gun_frame(gun, local[..., 0], local[..., 1], local[..., 2],
+                             n_local[..., 0], n_local[..., 1], n_local[..., 2])
     return rate[0] if single else rate
+
+
+def rate_in_gun_frame(gun: GunModel, x, y, h, nx, ny, nz) -> np.ndarray:
+    """The deposition law for points already in the gun frame (apex at the origin, spray along +z):
+    point (x, y, h) mm with unit normal (nx, ny, nz), all arrays of one shape; returns mm/s."""
+    x, y, h = (np.asarray(a, dtype=float) for a in (x, y, h))
+    dist = np.sqrt(x * x + y * y + h * h)
+    front = h > 1e-9
+    h_safe = np.where(front, h, 1.0)
+    scale = gun.standoff_mm / h_safe
+    q = gun.rate_plane(x * scale, y * scale)
+    d_safe = np.where(dist > 0, dist, 1.0)
+    cos_theta = h_safe / d_safe
+    cos_eta = -(x * nx + y * ny + h * nz) / d_safe
+    ok = front & (cos_eta > 0) & (q > 0)
+    return np.where(ok, q * scale**2 * np.clip(cos_eta, 0.0, None) / cos_theta, 0.0)
