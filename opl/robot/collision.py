@@ -95,6 +95,7 @@ class ClearanceChecker:
         self._exempt = {w.link_index[n] for n in FLOOR_EXEMPT_LINKS if n in w.link_index}
         self._obstacles = [(oid, name) for oid, name in ((w.part_id, "part"), (w.floor_id, "floor"))
                            if oid is not None]
+        self._last_hit: tuple[int, int] | None = None  # (obstacle body, link) of the last in_contact hit
 
     def __enter__(self) -> "ClearanceChecker":
         return self
@@ -108,6 +109,24 @@ class ClearanceChecker:
     @property
     def has_obstacles(self) -> bool:
         return bool(self._obstacles)
+
+    def in_contact(self, q) -> bool:
+        """Whether any link is within the margin of an obstacle at q (6,) rad. Cheaper than `contacts`
+        where links penetrate a fine mesh: the link found last time is asked first, on its own."""
+        world = self.world
+        world.set_q(q)
+        c, d = world.client, self.margin_mm * MM
+        if self._last_hit is not None:
+            oid, link = self._last_hit
+            if pb.getClosestPoints(world.robot_id, oid, d, linkIndexA=link, physicsClientId=c):
+                return True
+        self._last_hit = None
+        for oid, name in self._obstacles:
+            for p in pb.getClosestPoints(world.robot_id, oid, d, physicsClientId=c):
+                if not (name == "floor" and p[3] in self._exempt):
+                    self._last_hit = (oid, p[3])
+                    return True
+        return False
 
     def contacts(self, q, sample: int = 0, time_s: float = 0.0) -> list[Contact]:
         """Contacts at one configuration q (6,) rad, labelled with `sample` and `time_s`."""

@@ -13,9 +13,13 @@ the one nearest the previous configuration. A spray footprint is symmetric, so b
 also be painted with the gun turned half a turn about its spray axis (x, y -> -x, -y) when that is the
 more comfortable or nearer configuration (`SegmentJoints.flipped`).
 
-Gun-off segments are not followed pose by pose: turns are left to the timing (a jerk-limited joint move
-between the strokes' ends), and the free end poses of approach, retreat and transition segments become
-rest vias, each solved on its own nearest the stroke it leads to or comes from.
+Gun-off segments (approach, transition, retreat, and turns lifted off the gun plane) become waypoints
+for the timing to pass through: the corners of their polylines (`_corners`), less the ends they share
+with the neighbouring strokes. A waypoint in the first half of a transition or turn, or on a retreat,
+belongs to the stroke before it, the others to the stroke after; each is solved on its stroke's branch
+where that branch reaches it within the limits (else on the nearest other one), nearest its neighbour
+towards that stroke. A turn in the gun plane (a zigzag's U-turn) has no waypoints: the timing joins the
+strokes directly.
 """
 
 from __future__ import annotations
@@ -188,8 +192,8 @@ class SegmentJoints:
     q: (m, 6) rad. branch: OPW slot. limit_margin_rad: smallest distance of any joint to its limits;
     wrist_angle_rad: smallest |j5| (distance from the wrist singularity), over the segment. flipped: the
     gun is turned half a turn about its spray axis from the planned rotations (symmetric footprint).
-    Strokes hold every dense sample; gun-off segments (approach, retreat, transition) only their free
-    end poses (source_index says which original samples), which the timing visits at rest.
+    Strokes hold every dense sample; gun-off segments (approach, retreat, transition, lifted turns) their
+    waypoints in order (source_index says which original samples), which the timing passes through.
     """
 
     segment_index: int
@@ -553,15 +557,15 @@ def solve_toolpath(robot: RobotModel, toolpath: ToolPath, q_start=None, symmetri
                    max_step_mm: float = DEFAULT_MAX_STEP_MM,
                    max_step_rad: float = DEFAULT_MAX_STEP_RAD) -> JointPath:
     """Solve the IK of `toolpath` (world poses, mm): every stroke densely on one branch, and the
-    free end poses of the gun-off segments (approach start, retreat end, transition ends) as vias.
+    waypoints of the gun-off segments (module docstring) on the neighbouring strokes' branches.
 
     q_start (6,) rad: the configuration the program starts from (default: the robot's home); it breaks
     ties between equally comfortable branches. symmetric_footprint: a stroke may be painted with the gun
     turned half a turn about its spray axis (x, y -> -x, -y), which leaves a symmetric spray footprint
-    unchanged; `SegmentJoints.flipped` says where, and its rotations are the gun's actual ones. Turn
-    segments are not solved: the timing joins the strokes on either side directly. Unreachable strokes
-    and vias are listed in `JointPath.unreachable` and left out. Raises KinematicsError when no stroke
-    can be reached.
+    unchanged; `SegmentJoints.flipped` says where, and its rotations are the gun's actual ones. Turns
+    in the gun plane are not solved: the timing joins the strokes on either side directly. Unreachable
+    strokes and waypoints are listed in `JointPath.unreachable` and left out. Raises KinematicsError when
+    no stroke can be reached.
     """
     q_home = robot.home_q_rad if q_start is None else np.asarray(q_start, dtype=float)
     segments = toolpath.segments

@@ -4,11 +4,16 @@ Spray strokes run at their constant tool speed (Segment.speed_mm_s): toppra para
 joint path with the tool speed as a first-order upper bound (x = s_dot^2 <= 1 with the path parameter
 s = arc length / speed) plus the joint velocity and acceleration limits, so the speed is exactly the
 commanded one wherever the limits allow and lower only where they do not (reported as SpeedShortfall).
-Everything between strokes (turn-arounds, approach, retreat, patch-to-patch moves) is a ruckig
-jerk-limited point-to-point joint move with the gun off; a move joins the strokes at their ends with
-matched velocity and acceleration, and gun-off vias (approach start, retreat end) are visited at rest.
-Where no move can join two strokes at speed (a turn that would overshoot a joint limit), the join speed
-is halved, down to rest, and the stroke slows towards that end (reported as a shortfall).
+Everything between strokes (turn-arounds, approach, retreat, patch-to-patch moves) is a chain of ruckig
+jerk-limited point-to-point joint moves with the gun off (opl.robot.moves) through the joint path's
+waypoints (the tool path's lifted points), passed at rest or, where verified faster, moving; a chain
+joins the strokes at their ends with matched velocity and acceleration. Where no chain can join two
+strokes at speed (a move that would overshoot a joint limit), the join speed is halved, down to rest, and
+the stroke slows towards that end (reported as a shortfall).
+With a part mesh, every gun-off chain is checked against the part and the floor; one that comes within
+the margin is re-planned along RETRY_ROUTES (lifted twice as far, then via the robot's home
+configuration), unless a stroke it joins is itself in contact, and the route with the fewest contacts is
+kept (JointTrajectory.moves).
 The program starts and ends at rest (at the robot's home unless told otherwise). It is sampled at a
 fixed step, 250 Hz by default (4 ms, the interpolation period of common robot controllers: at 500 mm/s
 the tool moves 2 mm per sample); the last sample is padded to the step and holds the final rest pose.
@@ -315,10 +320,11 @@ class GunOffMove:
     start / end. segments: the tool-path segment indices whose waypoints it visits. start_s, duration_s:
     where it lies in the program. waypoints: how many it passes through (at rest or moving).
     route: "planned" (the tool path's waypoints), "lift x2" (lifted twice as far back along the
-    spray axis), "lift x2 via home" / "lift x4 via home" (and through the robot's home configuration).
+    spray axis), "lift x2 via home" / "lift x4 via home" (and through the robot's home configuration),
+    "direct" (no waypoints: the shortest stay where a stroke it joins is itself in contact).
     checked: whether it was checked against the obstacles; contact_samples: checked samples (at
-    CLEARANCE_CHECK_RATE_HZ, its end states excluded) with a link within the margin; min_distance_mm:
-    the closest of them (inf when none).
+    CLEARANCE_CHECK_RATE_HZ, its end states excluded) with a link within the margin (check_collisions
+    on the trajectory says which links and how close).
     """
 
     after_stroke: tuple[int, int] | None
@@ -330,7 +336,6 @@ class GunOffMove:
     route: str = "planned"
     checked: bool = False
     contact_samples: int = 0
-    min_distance_mm: float = math.inf
 
     @property
     def message(self) -> str:
@@ -339,7 +344,7 @@ class GunOffMove:
         text = (f"gun-off move from {a} to {b} (t = {self.start_s:.2f}-{self.start_s + self.duration_s:.2f} s, "
                 f"{self.waypoints} waypoints, {self.route})")
         if self.contact_samples:
-            text += f": {self.contact_samples} samples within the margin, closest {self.min_distance_mm:+.1f} mm"
+            text += f": {self.contact_samples} samples within the margin"
         return text
 
 
@@ -348,7 +353,9 @@ CLEARANCE_CHECK_RATE_HZ = 100.0
 # The lift (mm) of a retried move where the tool path gives none (the planner's default approach_mm).
 DEFAULT_LIFT_MM = 100.0
 # Retried routes: (name, lift multiple, via the robot's home configuration).
-RETRY_ROUTES = (("lift x2", 2.0, False), ("lift x2 via home", 2.0, True), ("lift x4 via home", 4.0, True))
+# "direct" (no waypoints) comes last: the shortest stay near the part when no lift clears it.
+RETRY_ROUTES = (("lift x2", 2.0, False), ("lift x2 via home", 2.0, True), ("lift x4 via home", 4.0, True),
+                ("direct", None, False))
 
 
 @dataclass
@@ -457,7 +464,7 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
         if not retry:
             break
     routes = {g: "planned" for g in chains}
-    found: dict[int, tuple[int, float]] = {}
+    found: dict[int, int] = {}
     has_obstacles = part_mesh is not None or bool(floor)
     if has_obstacles and chains:
         use_floor = part_mesh is not None if floor is None else bool(floor)
@@ -465,17 +472,23 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
             lift_default = _planned_lift(strokes, gaps) or DEFAULT_LIFT_MM
             for g, chain in chains.items():
                 found[g] = _chain_contacts(checker, chain)
-                if found[g][0] == 0:
+                if found[g] == 0:
                     continue
                 start, end = ends(g)
-                for name, vias in _retry_routes(robot, strokes, gaps[g], lift_default):
+                if checker.in_contact(start[0]) or checker.in_contact(end[0]):
+                    # A stroke it joins (or the program's start/end) is in contact itself: no route clears
+                    # the move; the direct one may stay in contact for less long.
+                    alternatives = [("direct", np.zeros((0, 6)))] if gaps[g].vias else []
+                else:
+                    alternatives = _retry_routes(robot, strokes, gaps[g], lift_default)
+                for name, vias in alternatives:
                     alt = chain_moves(robot, start, vias, end)
                     if alt is None:
                         continue
-                    got = _chain_contacts(checker, alt, limit=found[g][0])
-                    if (got[0], -got[1]) < (found[g][0], -found[g][1]):
+                    got = _chain_contacts(checker, alt, limit=found[g])
+                    if got < found[g]:
                         chains[g], routes[g], found[g] = alt, name, got
-                    if got[0] == 0:
+                    if got == 0:
                         break
     pieces: list = []
     reports: list[GunOffMove] = []
@@ -484,13 +497,12 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
         if g in chains:
             chain = chains[g]
             pieces += [(m, False, -1) for m in chain.moves if m.duration_s > 0]
-            count, dmin = found.get(g, (0, math.inf))
+            count = found.get(g, 0)
             reports.append(GunOffMove(
                 after_stroke=None if gap.before is None else (strokes[gap.before].patch, strokes[gap.before].stroke),
                 before_stroke=None if gap.after is None else (strokes[gap.after].patch, strokes[gap.after].stroke),
                 segments=tuple(sorted({v[3] for v in gap.vias})), start_s=clock, duration_s=chain.duration_s,
-                waypoints=len(chain.moves) - 1, route=routes[g], checked=g in found, contact_samples=count,
-                min_distance_mm=dmin))
+                waypoints=len(chain.moves) - 1, route=routes[g], checked=g in found, contact_samples=count))
             clock += chain.duration_s
         if gap.after is not None:
             seg = strokes[gap.after]
@@ -532,6 +544,10 @@ def _retry_routes(robot: RobotModel, strokes: list[SegmentJoints], gap: _Gap, li
     lift = lift or lift_default
     fixed = [v[0] for v, ax in zip(gap.vias, on_axis) if not ax]
     for name, factor, via_home in RETRY_ROUTES:
+        if factor is None:
+            if gap.vias:
+                yield name, np.zeros((0, 6))
+            continue
         lifted = []
         for s, p, r, q in ends:
             sol = solve_waypoint(robot, p - factor * lift * r[:, 2], r, q, prefer_branch=s.branch)
@@ -548,23 +564,20 @@ def _retry_routes(robot: RobotModel, strokes: list[SegmentJoints], gap: _Gap, li
         yield name, np.array(vias).reshape(-1, 6)
 
 
-def _chain_contacts(checker: ClearanceChecker, chain: Chain, limit: int | None = None) -> tuple[int, float]:
-    """(samples with a contact, closest distance mm) along a chain at CLEARANCE_CHECK_RATE_HZ, its end
-    states excluded; stops counting past `limit`."""
+def _chain_contacts(checker: ClearanceChecker, chain: Chain, limit: int | None = None) -> int:
+    """Samples with a link within the margin along a chain at CLEARANCE_CHECK_RATE_HZ, its end states
+    excluded; counting stops past `limit`."""
     n = int(math.ceil(chain.duration_s * CLEARANCE_CHECK_RATE_HZ))
     if n < 2:
-        return 0, math.inf
-    t = np.linspace(0.0, chain.duration_s, n + 1)[1:-1]
-    q, _, _ = chain.evaluate(t)
-    count, dmin = 0, math.inf
+        return 0
+    q, _, _ = chain.evaluate(np.linspace(0.0, chain.duration_s, n + 1)[1:-1])
+    count = 0
     for qi in q:
-        cs = checker.contacts(qi)
-        if cs:
+        if checker.in_contact(qi):
             count += 1
-            dmin = min(dmin, min(c.distance_mm for c in cs))
             if limit is not None and count > limit:
                 break
-    return count, dmin
+    return count
 
 
 def _sample(robot: RobotModel, pieces: list, q_start, rate: float, shortfalls, moves=()) -> JointTrajectory:

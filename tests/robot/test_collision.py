@@ -84,3 +84,16 @@ def test_part_is_concave_not_its_convex_hull(robot):
     assert check_collisions(robot, [0.0], q, part_mesh=part, floor=False).ok
     hull = check_collisions(robot, [0.0], q, part_mesh=part.convex_hull, floor=False)
     assert not hull.ok and {c.link for c in hull.contacts} <= {"gun_body", "gun_head", "link_6", "link_5", "tcp"}
+
+
+def test_in_contact_agrees_with_the_contact_list(robot, panel_trajectory, rng, random_q):
+    from opl.robot.collision import ClearanceChecker
+
+    tr = panel_trajectory
+    part = _slab(1100.0 + 4.0)  # the nozzle within the margin while painting, clear while lifted
+    qs = np.vstack([tr.q[::7], random_q(robot, rng, 60)])  # runs of hits and misses, and jumps
+    with ClearanceChecker(robot, part_mesh=part, floor=True) as checker:
+        got = [checker.in_contact(q) for q in qs]
+        want = [bool(checker.contacts(q)) for q in qs]
+    assert got == want
+    assert 0 < sum(got) < len(got)

@@ -111,7 +111,7 @@ def test_transition_over_an_obstacle_box_has_no_contact(robot, lifted):
     assert after.ok, after.summary()
     move = tr.moves[1]
     assert move.checked and move.route in {name for name, _, _ in RETRY_ROUTES}
-    assert move.contact_samples == 0 and move.min_distance_mm == float("inf")
+    assert move.contact_samples == 0
     # The strokes are untouched: the same time spraying (within a sample per stroke), on the stroke lines.
     assert abs(int(tr.gun_on.sum()) - int(planned.gun_on.sum())) <= 2
     on = tr.tcp_position_mm[tr.gun_on]
@@ -126,7 +126,7 @@ def test_an_unavoidable_contact_is_reported(robot, lifted):
     tall = _table_with_box(box_top_mm=1900.0)  # no lift and not the home pose clears a 1.4 m wall
     tr = time_joint_path(robot, jp, part_mesh=tall)
     move = tr.moves[1]
-    assert move.checked and move.contact_samples > 0 and move.min_distance_mm < 10.0
+    assert move.checked and move.contact_samples > 0
     assert "samples within the margin" in move.message
     assert np.all(np.abs(tr.qd) <= robot.velocity_rad_s * (1 + TOL))
 
