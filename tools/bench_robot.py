@@ -16,10 +16,10 @@ import numpy as np
 import trimesh
 
 from opl.robot.collision import check_collisions
-from opl.robot.execution import execute
+from opl.robot.execution import DEFAULT_PHYSICS_RATE_HZ, execute
 from opl.robot.kinematics import forward_kinematics, inverse_kinematics, solve_toolpath
 from opl.robot.model import irb52
-from opl.robot.synthetic import raster_toolpath
+from opl.robot.synthetic import lifted_toolpath, raster_toolpath, straight_stroke
 from opl.robot.timing import time_joint_path
 
 
@@ -82,11 +82,33 @@ def main() -> None:
     print(f"check_collisions (every sample): {t_col * 1e3:9.1f} ms  ({len(tr) / t_col:,.0f} samples/s, "
           f"{len(report.samples)} samples with contacts)")
 
-    log = execute(robot, tr, part_mesh=part)
-    print(f"execute (PyBullet, {log.physics_rate_hz:.0f} Hz):   {log.wall_time_s * 1e3:12.1f} ms  "
-          f"({log.real_time_factor:,.1f}x real time)")
-    print(f"  tracking error: max {log.max_tracking_error_mm:.4f} mm, RMS {log.rms_tracking_error_mm:.4f} mm; "
-          f"gun on: max {log.max_tracking_error_gun_on_mm:.4f} mm, RMS {log.rms_tracking_error_gun_on_mm:.4f} mm")
+    t_checked, tr_checked = best_of(lambda: time_joint_path(robot, jp, part_mesh=part))
+    print(f"time_joint_path + clearance:  {t_checked * 1e3:12.1f} ms  (gun-off moves checked against the panel, "
+          f"{sum(m.contact_samples for m in tr_checked.moves)} contact samples left)")
+
+    for rate in (DEFAULT_PHYSICS_RATE_HZ, 1000.0):
+        log = execute(robot, tr, part_mesh=part, physics_rate_hz=rate)
+        print(f"execute (PyBullet, {log.physics_rate_hz:4.0f} Hz):  {log.wall_time_s * 1e3:12.1f} ms  "
+              f"({log.real_time_factor:,.1f}x real time)")
+        print(f"  tracking error: max {log.max_tracking_error_mm:.4f} mm, RMS {log.rms_tracking_error_mm:.4f} mm; "
+              f"gun on: max {log.max_tracking_error_gun_on_mm:.4f} mm, RMS {log.rms_tracking_error_gun_on_mm:.4f} mm")
+
+    # Two strokes spraying down either side of a box on a table, joined as the planner joins patches:
+    # the planned 100 mm lift hits the box, the re-planned move goes over it.
+    a = straight_stroke((1100.0, -550.0, 700.0), (1100.0, -250.0, 700.0), (0.0, 0.0, -1.0), patch=0)
+    b = straight_stroke((1100.0, 250.0, 700.0), (1100.0, 550.0, 700.0), (0.0, 0.0, -1.0), patch=1)
+    jp2 = solve_toolpath(robot, lifted_toolpath([a, b], (800.0, 0.0, 1100.0), 100.0))
+    table = trimesh.creation.box(extents=(600.0, 1400.0, 20.0))
+    table.apply_translation((1100.0, 0.0, 490.0))
+    box = trimesh.creation.box(extents=(300.0, 300.0, 320.0))
+    box.apply_translation((1100.0, 0.0, 660.0))
+    obstacle = trimesh.util.concatenate([table, box])
+    t_plain, plain = best_of(lambda: time_joint_path(robot, jp2))
+    t_box, over = best_of(lambda: time_joint_path(robot, jp2, part_mesh=obstacle))
+    hits = [check_collisions(robot, x.time_s, x.q, part_mesh=obstacle) for x in (plain, over)]
+    print(f"box between two strokes:      {t_plain * 1e3:9.1f} ms planned ({len(hits[0].samples)} samples in contact), "
+          f"{t_box * 1e3:.1f} ms re-planned ({len(hits[1].samples)}, route {over.moves[1].route!r}, "
+          f"cycle {plain.duration_s:.2f} -> {over.duration_s:.2f} s)")
 
 
 if __name__ == "__main__":

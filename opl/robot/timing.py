@@ -440,7 +440,8 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
         return start, end
 
     chains: dict[int, Chain] = {}
-    for attempt in range(6 * len(gaps) + 2):
+    retry = False
+    for attempt in range(12 * len(gaps) + 2):  # each retry slows one join; a stroke end has ~6 steps to rest
         chains, retry = {}, False
         for g, gap in enumerate(gaps):
             start, end = ends(g)
@@ -463,6 +464,8 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
             chains[g] = chain
         if not retry:
             break
+    if retry:
+        raise TimingError("no jerk-limited moves join the strokes even with every join slowed to rest")
     routes = {g: "planned" for g in chains}
     found: dict[int, int] = {}
     has_obstacles = part_mesh is not None or bool(floor)
