@@ -466,33 +466,11 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
             break
     if retry:
         raise TimingError("no jerk-limited moves join the strokes even with every join slowed to rest")
-    routes = {g: "planned" for g in chains}
-    found: dict[int, int] = {}
-    has_obstacles = part_mesh is not None or bool(floor)
-    if has_obstacles and chains:
+    routes, found = {g: "planned" for g in chains}, {}
+    if (part_mesh is not None or bool(floor)) and chains:
         use_floor = part_mesh is not None if floor is None else bool(floor)
         with ClearanceChecker(robot, part_mesh=part_mesh, floor=use_floor, margin_mm=margin_mm) as checker:
-            lift_default = _planned_lift(strokes, gaps) or DEFAULT_LIFT_MM
-            for g, chain in chains.items():
-                found[g] = _chain_contacts(checker, chain)
-                if found[g] == 0:
-                    continue
-                start, end = ends(g)
-                if checker.in_contact(start[0]) or checker.in_contact(end[0]):
-                    # A stroke it joins (or the program's start/end) is in contact itself: no route clears
-                    # the move; the direct one may stay in contact for less long.
-                    alternatives = [("direct", np.zeros((0, 6)))] if gaps[g].vias else []
-                else:
-                    alternatives = _retry_routes(robot, strokes, gaps[g], lift_default)
-                for name, vias in alternatives:
-                    alt = chain_moves(robot, start, vias, end)
-                    if alt is None:
-                        continue
-                    got = _chain_contacts(checker, alt, limit=found[g])
-                    if got < found[g]:
-                        chains[g], routes[g], found[g] = alt, name, got
-                    if got == 0:
-                        break
+            routes, found = _clear_moves(robot, checker, chains, ends, strokes, gaps)
     pieces: list = []
     reports: list[GunOffMove] = []
     clock = 0.0
@@ -513,6 +491,36 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
             clock += timed[gap.after].duration_s
     shortfalls = tuple(sf for k in range(len(strokes)) for sf in _shortfalls(robot, timed[k]))
     return _sample(robot, pieces, q_start, sample_rate_hz, shortfalls, tuple(reports))
+
+
+def _clear_moves(robot: RobotModel, checker: ClearanceChecker, chains: dict, ends, strokes: list[SegmentJoints],
+                 gaps: list[_Gap]) -> tuple[dict[int, str], dict[int, int]]:
+    """Check every gun-off chain and re-plan the ones in contact (in place in `chains`): the planned
+    route, then RETRY_ROUTES, keeping the one with the fewest contact samples. Where a stroke a chain
+    joins is itself in contact no lift clears it; only the direct move is tried then. Returns the route
+    name and the contact samples per gap."""
+    routes = {g: "planned" for g in chains}
+    found: dict[int, int] = {}
+    lift_default = _planned_lift(strokes, gaps) or DEFAULT_LIFT_MM
+    for g, chain in chains.items():
+        found[g] = _chain_contacts(checker, chain)
+        if found[g] == 0:
+            continue
+        start, end = ends(g)
+        if checker.in_contact(start[0]) or checker.in_contact(end[0]):
+            alternatives = [("direct", np.zeros((0, 6)))] if gaps[g].vias else []
+        else:
+            alternatives = _retry_routes(robot, strokes, gaps[g], lift_default)
+        for name, vias in alternatives:
+            alt = chain_moves(robot, start, vias, end)
+            if alt is None:
+                continue
+            got = _chain_contacts(checker, alt, limit=found[g])
+            if got < found[g]:
+                chains[g], routes[g], found[g] = alt, name, got
+            if got == 0:
+                break
+    return routes, found
 
 
 def _planned_lift(strokes: list[SegmentJoints], gaps: list[_Gap]) -> float:
