@@ -14,9 +14,9 @@ import pybullet as pb
 
 from opl.errors import ConfigError
 from opl.robot.bullet import MM, BulletWorld
-from opl.robot.model import RobotModel
+from opl.robot.model import CLEARANCE_MARGIN_MM, RobotModel
 
-DEFAULT_MARGIN_MM = 10.0
+DEFAULT_MARGIN_MM = CLEARANCE_MARGIN_MM
 # Links that stand on the floor by construction (the base) are not checked against it.
 FLOOR_EXEMPT_LINKS = ("base_link",)
 

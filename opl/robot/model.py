@@ -79,6 +79,8 @@ MAX_JOINT_STEP_RAD = 25.0 * _DEG
 # Timing uses this fraction of the velocity and acceleration limits, so that the resampled trajectory
 # (evaluated between toppra's grid points) stays inside the true limits.
 TIMING_LIMIT_FRACTION = 0.95
+# A robot link closer than this to the part or the floor is a contact (collision checks, re-planning).
+CLEARANCE_MARGIN_MM = 10.0
 
 
 @dataclass(frozen=True, eq=False)

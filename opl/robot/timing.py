@@ -34,7 +34,6 @@ import toppra.constraint
 from scipy.spatial.transform import Rotation
 
 from opl.errors import ConfigError, TimingError
-from opl.robot.collision import DEFAULT_MARGIN_MM, ClearanceChecker
 from opl.robot.kinematics import (
     CORNER_TOLERANCE_MM,
     FLIP_ABOUT_SPRAY,
@@ -44,7 +43,7 @@ from opl.robot.kinematics import (
     solve_pose,
     solve_waypoint,
 )
-from opl.robot.model import TIMING_LIMIT_FRACTION, RobotModel
+from opl.robot.model import CLEARANCE_MARGIN_MM, TIMING_LIMIT_FRACTION, RobotModel
 from opl.robot.moves import Chain, chain_moves, rest, ruckig_move
 
 DEFAULT_SAMPLE_RATE_HZ = 250.0
@@ -397,7 +396,7 @@ def _lift_of(position_mm, stroke_end: tuple[np.ndarray, np.ndarray]) -> float:
 def time_joint_path(robot: RobotModel, joint_path: JointPath,
                     sample_rate_hz: float = DEFAULT_SAMPLE_RATE_HZ, q_start=None,
                     end_at_home: bool = True, part_mesh=None, floor: bool | None = None,
-                    margin_mm: float = DEFAULT_MARGIN_MM) -> JointTrajectory:
+                    margin_mm: float = CLEARANCE_MARGIN_MM) -> JointTrajectory:
     """Time `joint_path` into one JointTrajectory sampled every 1 / sample_rate_hz seconds.
 
     The program starts at rest at `q_start` (default: home) and ends at rest at home (or at its last
@@ -468,6 +467,8 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
         raise TimingError("no jerk-limited moves join the strokes even with every join slowed to rest")
     routes, found = {g: "planned" for g in chains}, {}
     if (part_mesh is not None or bool(floor)) and chains:
+        from opl.robot.collision import ClearanceChecker  # PyBullet only where obstacles are checked
+
         use_floor = part_mesh is not None if floor is None else bool(floor)
         with ClearanceChecker(robot, part_mesh=part_mesh, floor=use_floor, margin_mm=margin_mm) as checker:
             routes, found = _clear_moves(robot, checker, chains, ends, strokes, gaps)
@@ -493,9 +494,10 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
     return _sample(robot, pieces, q_start, sample_rate_hz, shortfalls, tuple(reports))
 
 
-def _clear_moves(robot: RobotModel, checker: ClearanceChecker, chains: dict, ends, strokes: list[SegmentJoints],
+def _clear_moves(robot: RobotModel, checker, chains: dict, ends, strokes: list[SegmentJoints],
                  gaps: list[_Gap]) -> tuple[dict[int, str], dict[int, int]]:
-    """Check every gun-off chain and re-plan the ones in contact (in place in `chains`): the planned
+    """Check every gun-off chain with `checker` (a collision.ClearanceChecker) and re-plan the ones in
+    contact (in place in `chains`): the planned
     route, then RETRY_ROUTES, keeping the one with the fewest contact samples. Where a stroke a chain
     joins is itself in contact no lift clears it; only the direct move is tried then. Returns the route
     name and the contact samples per gap."""
@@ -575,7 +577,7 @@ def _retry_routes(robot: RobotModel, strokes: list[SegmentJoints], gap: _Gap, li
         yield name, np.array(vias).reshape(-1, 6)
 
 
-def _chain_contacts(checker: ClearanceChecker, chain: Chain, limit: int | None = None) -> int:
+def _chain_contacts(checker, chain: Chain, limit: int | None = None) -> int:
     """Samples with a link within the margin along a chain at CLEARANCE_CHECK_RATE_HZ, its end states
     excluded; counting stops past `limit`."""
     n = int(math.ceil(chain.duration_s * CLEARANCE_CHECK_RATE_HZ))
