@@ -497,10 +497,9 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
 def _clear_moves(robot: RobotModel, checker, chains: dict, ends, strokes: list[SegmentJoints],
                  gaps: list[_Gap]) -> tuple[dict[int, str], dict[int, int]]:
     """Check every gun-off chain with `checker` (a collision.ClearanceChecker) and re-plan the ones in
-    contact (in place in `chains`): the planned
-    route, then RETRY_ROUTES, keeping the one with the fewest contact samples. Where a stroke a chain
-    joins is itself in contact no lift clears it; only the direct move is tried then. Returns the route
-    name and the contact samples per gap."""
+    contact (in place in `chains`): the planned route, then RETRY_ROUTES, keeping the one with the
+    fewest contact samples. Where a stroke a chain joins is itself in contact no lift clears it; only
+    the direct move is tried then. Returns the route name and the contact samples per gap."""
     routes = {g: "planned" for g in chains}
     found: dict[int, int] = {}
     lift_default = _planned_lift(strokes, gaps) or DEFAULT_LIFT_MM
