@@ -5,14 +5,15 @@ G = w1 (1/dc) + w2 (1/ps) + w3 lm, where dc is the number of spray-direction cha
 turning points and lm the shortest segment length. As in the paper, each of the three columns (1/dc, 1/ps,
 lm) is normalised across the plans being compared so that it sums to 1, then weighted and summed; a
 larger G is better. A count of zero (a plan that never changes direction) is counted as ZERO_COUNT = 0.5
-#: Plans covering within this fraction (of the patch area) of the best-covering plan compete on time and G.
-COVERAGE_SLACK = 0.01
 so that 1/dc stays finite and still beats any plan with one change or more.
 
 The paper ranks hand-made plans by G alone. Here G is the last of three criteria: first coverage (the
 area fraction of the patch within reach of a stroke; plans within COVERAGE_SLACK of the best stay in),
 then time (those within `time_slack`, a fraction, of the fastest of them stay in), then the largest G;
-ties go to the faster plan, then to the earlier candidate. Coverage only differs between plans where
+ties go to the faster plan, then to the earlier candidate. Two optional criteria sit between time and
+G: a preferred subset (e.g. strokes along a preferred axis), and a quality score the caller computes
+for the plans still in (opl.raster: the predicted area fraction of film within tolerance); plans within
+QUALITY_SLACK of the best stay in. Coverage only differs between plans where
 the nozzle could not fly part of some strokes (they were trimmed where it would be inside or right
 behind the part). Time comes first because it is what a plan costs
 on the line; G then prefers, among nearly equally fast plans, the one with fewer direction changes and
@@ -29,6 +30,8 @@ import numpy as np
 ZERO_COUNT = 0.5
 #: Plans covering within this fraction (of the patch area) of the best-covering plan compete on time and G.
 COVERAGE_SLACK = 0.01
+#: Plans whose quality score is within this of the best compete on G.
+QUALITY_SLACK = 0.005
 #: Turning angle above which a vertex of a plan's polyline counts as a turning point (ps).
 TURN_ANGLE_RAD = math.radians(30.0)
 
@@ -66,10 +69,14 @@ def g_scores(figures: list[PlanFigures], weights: tuple[float, float, float] = (
 
 
 def select(g: np.ndarray, time_s: np.ndarray, time_slack: float = 0.05, coverage: np.ndarray | None = None,
-           coverage_slack: float = COVERAGE_SLACK) -> int:
+           coverage_slack: float = COVERAGE_SLACK, preferred: np.ndarray | None = None,
+           quality=None, quality_slack: float = QUALITY_SLACK) -> int:
     """Index of the chosen plan: among the plans whose coverage is within coverage_slack of the best
     coverage (all plans when coverage is None), those within (1 + time_slack) x the fastest time of
-    them; of these the largest G, then the fastest, then the first."""
+    them; of these the preferred ones if any are (`preferred`, (n,) bool, e.g. strokes along a
+    preferred axis); of these, where `quality` is given (a callable from an index array to (k,) scores,
+    e.g. the predicted area fraction of film within tolerance; it is asked only about these), those
+    within quality_slack of the best; then the largest G, then the fastest, then the first."""
     g = np.asarray(g, dtype=float)
     t = np.asarray(time_s, dtype=float)
     if len(g) == 0:
@@ -79,7 +86,12 @@ def select(g: np.ndarray, time_s: np.ndarray, time_slack: float = 0.05, coverage
         c = np.asarray(coverage, dtype=float)
         pool = c >= c.max() - coverage_slack
     ok = pool & (t <= t[pool].min() * (1.0 + time_slack) + 1e-9)
+    if preferred is not None and (ok & np.asarray(preferred, dtype=bool)).any():
+        ok &= np.asarray(preferred, dtype=bool)
     idx = np.flatnonzero(ok)
+    if quality is not None and len(idx) > 1:
+        q = np.asarray(quality(idx), dtype=float)
+        idx = idx[q >= q.max() - quality_slack]
     order = np.lexsort((idx, t[idx], -g[idx]))  # G desc, then time asc, then index
     return int(idx[order[0]])
 

@@ -23,18 +23,26 @@ from __future__ import annotations
 import math
 import time
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation, Slerp
+
 
 from .errors import ConfigError, OplError, PlanningError
 from .part import Part, load_part
-from .raster import Candidate, PatchRaster, RasterOptions, Stroke, plan_patch
+from .raster import (Candidate, PatchRaster, RasterOptions, Stroke, film_figures, fit_speeds, plan_patch,
+                     stroke_influence, surface_tree)
 from .scene import Scene
 from .segmentation import Patch, PatchCountChoice, SegmentationParams, choose_patch_count, segment
 from .spacing import SpacingResult, optimise_spacing
 from .toolpath import Segment, ToolPath
+
+
+#: Gun-off moves: legs are checked every DETOUR_SAMPLE_MM, with up to DETOUR_DEPTH levels of detours.
+DETOUR_SAMPLE_MM = 20.0
+DETOUR_DEPTH = 4
 
 
 @dataclass(frozen=True)
@@ -72,6 +80,7 @@ class Plan:
     toolpath: ToolPath = field(repr=False)
     timings_s: dict
     skipped: tuple[tuple[int, str], ...] = ()
+    speed_fit: "SpeedFit | None" = None
 
     @property
     def chosen(self) -> tuple[Candidate, ...]:
@@ -96,6 +105,7 @@ class Plan:
             "standoff_mm": self.scene.standoff_mm,
             "target_mm": self.scene.coating.target_mm,
             "tolerance": self.scene.coating.tolerance,
+            "spacing_tolerance": self.scene.spacing_tolerance,
             "painted_faces": int(self.part.paint_mask.sum()),
             "painted_area_mm2": self.part.painted_area_mm2,
             "segmentation": self.scene.planning.segmentation,
@@ -114,6 +124,7 @@ class Plan:
             ],
             "skipped": [{"patch": i, "reason": why} for i, why in self.skipped],
             "spacing": self.spacing.as_dict(),
+            "speed_fit": None if self.speed_fit is None else self.speed_fit.as_dict(),
             "sequence": {
                 "order": self.order.order.tolist(),
                 "reversed": self.order.reversed.tolist(),
@@ -146,7 +157,8 @@ def _stage(name: str, timings: dict):
 def segmentation_params(scene: Scene) -> SegmentationParams:
     p = scene.planning
     return SegmentationParams(curvature_weight_mm=p.curvature_weight_mm, normal_weight=p.normal_weight,
-                              max_patches=p.max_patches, patch_cost_rad=p.patch_cost_rad)
+                              max_patches=p.max_patches, patch_cost_rad=p.patch_cost_rad,
+                              sharp_edge_rad=p.sharp_edge_rad)
 
 
 def _sequence(endpoints: np.ndarray, scene: Scene, cost) -> PatchOrder:
@@ -205,11 +217,55 @@ def _oriented(c: Candidate, reverse: bool) -> tuple[list[Stroke], list[np.ndarra
     return [s.reversed() for s in c.strokes[::-1]], [w[::-1].copy() for w in c.connections[::-1]]
 
 
+@dataclass(frozen=True)
+class Clearance:
+    """Where gun-off moves may go: at least `distance_mm` from the part's surface (points in `tree`, a
+    cKDTree of (m, 3) mm points sampled on it) and not below `min_z_mm`."""
+
+    tree: cKDTree
+    points_mm: np.ndarray
+    distance_mm: float
+    min_z_mm: float = -math.inf
+
+    def path(self, points: list[np.ndarray], depth: int = DETOUR_DEPTH) -> list[np.ndarray]:
+        """The polyline through `points` with detour waypoints inserted where a leg comes closer to the
+        part than distance_mm (or below min_z_mm): the worst sample of the leg is pushed straight away from
+        its nearest surface point to 1.2 x distance_mm (and up to min_z_mm), then both halves are checked
+        again, up to `depth` times. End points are kept as given (they sit at the stroke's standoff)."""
+        out = [np.asarray(points[0], dtype=float)]
+        for a, b in zip(points[:-1], points[1:]):
+            out += self._leg(np.asarray(a, dtype=float), np.asarray(b, dtype=float), depth)[1:]
+        return out
+
+    def _leg(self, a: np.ndarray, b: np.ndarray, depth: int) -> list[np.ndarray]:
+        length = float(np.linalg.norm(b - a))
+        k = max(2, int(math.ceil(length / DETOUR_SAMPLE_MM)) + 1)
+        t = np.linspace(0.0, 1.0, k)[1:-1]
+        if depth <= 0 or len(t) == 0:
+            return [a, b]
+        q = a[None] + t[:, None] * (b - a)[None]
+        d, idx = self.tree.query(q)
+        short = np.maximum(self.distance_mm - d, 0.0) / self.distance_mm
+        low = np.maximum(self.min_z_mm - q[:, 2], 0.0) / self.distance_mm
+        bad = short + low
+        if bad.max() <= 1e-9:
+            return [a, b]
+        i = int(np.argmax(bad))
+        away = q[i] - self.points_mm[idx[i]]
+        n = np.linalg.norm(away)
+        away = away / n if n > 1e-9 else np.array([0.0, 0.0, 1.0])
+        p = self.points_mm[idx[i]] + 1.2 * self.distance_mm * away if d[i] < self.distance_mm else q[i].copy()
+        p[2] = max(p[2], self.min_z_mm)
+        return self._leg(a, p, depth - 1) + self._leg(p, b, depth - 1)[1:]
+
+
 def build_toolpath(rasters: dict[int, PatchRaster], order: PatchOrder, home_mm, approach_mm: float,
-                   meta: dict | None = None) -> ToolPath:
+                   meta: dict | None = None, clearance: Clearance | None = None) -> ToolPath:
     """Approach, strokes, turns, transitions and retreat in the given patch order (module docstring).
-    rasters: by patch index."""
+    rasters: by patch index. clearance: where given, gun-off moves between the lifted points get
+    detour waypoints that keep them clear of the part (`Clearance.path`)."""
     home = np.asarray(home_mm, dtype=float)
+    route = (lambda pts: pts) if clearance is None else clearance.path  # noqa: E731
     segs: list[Segment] = []
     prev: Stroke | None = None
     for pid, rev in zip(order.order, order.reversed):
@@ -218,22 +274,73 @@ def build_toolpath(rasters: dict[int, PatchRaster], order: PatchOrder, home_mm, 
         r0 = first.rotations[0]
         lift0 = first.start_mm - approach_mm * r0[:, 2]
         if prev is None:
-            segs.append(_move("approach", [home, lift0, first.start_mm], r0, r0))
+            segs.append(_move("approach", route([home, lift0, first.start_mm]), r0, r0))
         else:
             r1 = prev.rotations[-1]
             lift1 = prev.end_mm - approach_mm * r1[:, 2]
-            segs.append(_move("transition", [prev.end_mm, lift1, lift0, first.start_mm], r1, r0))
+            segs.append(_move("transition", route([prev.end_mm, lift1, lift0, first.start_mm]), r1, r0))
         for i, s in enumerate(strokes):
             segs.append(Segment("stroke", s.positions_mm, s.rotations, s.speed_mm_s, True, int(pid), i))
             if i < len(conns):
                 segs.append(_move("turn", list(conns[i]), s.rotations[-1], strokes[i + 1].rotations[0], int(pid)))
         prev = strokes[-1]
     r1 = prev.rotations[-1]
-    segs.append(_move("retreat", [prev.end_mm, prev.end_mm - approach_mm * r1[:, 2], home], r1, r1))
+    lift = prev.end_mm - approach_mm * r1[:, 2]
+    segs.append(_move("retreat", route([prev.end_mm, lift, home]), r1, r1))
     return ToolPath(tuple(segs), dict(meta or {}))
 
 
+# ------------------------------------------------------------------------------------ stroke speeds
+
+
+@dataclass(frozen=True)
+class SpeedFit:
+    """Per-stroke speeds fitted to the film target over the painted faces (module docstring, step 5).
+
+    speeds_mm_s: {(patch, stroke index in the chosen candidate): speed}; before / after: the predicted
+    film's figures over the painted faces (`film_figures`), with the raster speed and with the fitted
+    speeds; predicted_mm: (m,) film at the painted faces with the fitted speeds."""
+
+    speeds_mm_s: dict
+    before: dict
+    after: dict
+    predicted_mm: np.ndarray = field(repr=False)
+
+    def as_dict(self) -> dict:
+        v = np.array(list(self.speeds_mm_s.values()), dtype=float)
+        return {"strokes": int(len(v)), "min_mm_s": float(v.min()) if len(v) else None,
+                "max_mm_s": float(v.max()) if len(v) else None, "before": self.before, "after": self.after}
+
+
 # -------------------------------------------------------------------------------------------- plan
+
+
+def _fit_stroke_speeds(part: Part, rasters: tuple[PatchRaster, ...], scene: Scene
+                       ) -> tuple[tuple[PatchRaster, ...], SpeedFit]:
+    """The chosen rasters with each stroke's speed fitted to the film target over every painted face."""
+    p = scene.planning
+    strokes = [s for r in rasters for s in r.best.strokes]
+    faces = part.painted_faces
+    pts, nrm, area = part.face_centers_mm[faces], part.face_normals[faces], part.face_areas_mm2[faces]
+    infl = stroke_influence(scene.gun, strokes, pts, nrm, part.mesh)
+    v0 = np.array([s.speed_mm_s for s in strokes])
+    target, tol = scene.coating.target_mm, scene.coating.tolerance
+    v = fit_speeds(infl, area, target, v0, tol, v_max_mm_s=p.v_max_mm_s)
+    before = film_figures(infl @ (1.0 / v0), area, target, tol)
+    film = infl @ (1.0 / v)
+    after = film_figures(film, area, target, tol)
+    out, speeds, k = [], {}, 0
+    for r in rasters:
+        best = r.best
+        new = []
+        for i, s in enumerate(best.strokes):
+            new.append(replace(s, speed_mm_s=float(v[k])))
+            speeds[(r.patch.index, i)] = float(v[k])
+            k += 1
+        cands = list(r.candidates)
+        cands[r.chosen] = replace(best, strokes=tuple(new))
+        out.append(replace(r, candidates=tuple(cands)))
+    return tuple(out), SpeedFit(speeds, before, after, film)
 
 
 def plan(scene: Scene, part: Part | None = None, *, transition_cost=None) -> Plan:
@@ -256,19 +363,24 @@ def plan(scene: Scene, part: Part | None = None, *, transition_cost=None) -> Pla
         for q in patches:
             labels[q.faces] = q.index
     with _stage("spacing", timings):
-        spacing = optimise_spacing(scene.gun, scene.coating.target_mm, p.spacing_method, scene.coating.tolerance,
+        spacing = optimise_spacing(scene.gun, scene.coating.target_mm, p.spacing_method, scene.spacing_tolerance,
                                    p.v_max_mm_s)
     with _stage("rasters", timings):
-        options = RasterOptions.from_planning(p)
+        options = replace(RasterOptions.from_planning(p), film_tolerance=scene.coating.tolerance)
         rasters, skipped = [], []
+        tree, tree_pts = surface_tree(part)
         for q in patches:
             try:
-                rasters.append(plan_patch(part, q, labels, scene.gun, spacing, options))
+                rasters.append(plan_patch(part, q, labels, scene.gun, spacing, options, tree))
             except PlanningError as exc:
                 skipped.append((q.index, str(exc)))
         if not rasters:
             raise PlanningError(f"{scene.source}: no patch can be sprayed: {skipped[0][1]}")
         rasters = tuple(rasters)
+    speed_fit = None
+    if p.speed_fit:
+        with _stage("speeds", timings):
+            rasters, speed_fit = _fit_stroke_speeds(part, rasters, scene)
     with _stage("sequence", timings):
         endpoints = np.stack([np.stack([r.best.start_mm, r.best.end_mm]) for r in rasters])
         local = _sequence(endpoints, scene, transition_cost)
@@ -286,5 +398,7 @@ def plan(scene: Scene, part: Part | None = None, *, transition_cost=None) -> Pla
             "target_mm": scene.coating.target_mm,
         }
         by_patch = {r.patch.index: r for r in rasters}
-        toolpath = build_toolpath(by_patch, order, p.home_mm, p.approach_mm, meta)
-    return Plan(scene, part, patches, count, labels, spacing, rasters, order, toolpath, timings, tuple(skipped))
+        clearance = Clearance(tree, tree_pts, p.approach_mm, p.min_nozzle_z_mm)
+        toolpath = build_toolpath(by_patch, order, p.home_mm, p.approach_mm, meta, clearance)
+    return Plan(scene, part, patches, count, labels, spacing, rasters, order, toolpath, timings, tuple(skipped),
+                speed_fit)

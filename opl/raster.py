@@ -53,12 +53,14 @@ Everything here is in the world frame, mm, s, rad.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import trimesh
+from scipy.optimize import lsq_linear, minimize
 from scipy.spatial import cKDTree
 
+from .deposition import deposition_rate
 from .errors import PlanningError
 from .gun import GunModel
 from .part import Part
@@ -75,9 +77,40 @@ EDGE_SLACK = 0.1
 #: Stroke samples whose nozzle has part geometry in front of it closer than this fraction of the standoff
 #: (or is inside the part) are trimmed from the stroke's ends.
 NOZZLE_CLEARANCE = 0.8
+#: A sample aimed at a point of the patch must see that point: no geometry in front of the nozzle closer
+#: than the standoff less this slack (mm).
+AIM_SLACK_MM = 20.0
+#: The gun head: stroke samples where the HEAD_LENGTH_MM behind the nozzle (along -spray) comes closer
+#: than about HEAD_CLEARANCE_MM to the part are cut too (two balls of HEAD_CLEARANCE_MM + L/4 centred a
+#: quarter and three quarters along it; the head of robots/irb52 is a 60 mm cylinder of radius 25 mm);
+#: the surface is sampled every HEAD_SAMPLE_MM for this (points at most ~HEAD_SAMPLE_MM / 2 apart).
+HEAD_LENGTH_MM = 60.0
+HEAD_CLEARANCE_MM = 30.0
+HEAD_SAMPLE_MM = 10.0
+#: Gun tilts about the travel axis tried, least first, for a raster line on the patch that keeps under
+#: TILT_TRIGGER of its band with the gun along the normal (e.g. next to a concave corner): the first tilt
+#: that keeps TILT_ENOUGH of it, else the one that keeps most.
+TILTS_RAD = tuple(math.radians(a) for a in (0.0, 15.0, -15.0, 30.0, -30.0, 45.0, -45.0))
+TILT_TRIGGER = 0.5
+TILT_ENOUGH = 0.9
 #: A face counts as covered when a stroke's aimed surface point is within this many spacings of it (the
 #: raster leaves no point farther than w/2 from a stroke, plus slack for the sampling step).
 COVER_RADIUS = 0.6
+#: A side is closed (a concave corner) when its outermost raster line keeps under this fraction of its
+#: length after the blocked nozzle samples are cut; the closed-side search moves the line in by CLOSED_STEP w.
+CLOSED_KEPT_FRACTION = 0.5
+#: Fitted stroke speeds stay within these factors of the raster's speed.
+SLOWEST = 0.5
+FASTEST = 3.0
+#: The film prediction that ranks candidate rasters samples the strokes every QUALITY_STEP_MM.
+QUALITY_STEP_MM = 8.0
+CLOSED_STEP = 0.1
+#: A patch whose face normals reach farther than this from its best-fit normal (a sheet that turns round
+#: a rolled edge) is projected onto the plane that bisects its normals instead (`minimax_normal`), so no
+#: part of it is seen at a grazing angle.
+WIDE_PATCH_RAD = math.radians(60.0)
+#: Strokes within this angle of `preferred_axis` count as running along it.
+PREFERRED_AXIS_RAD = math.radians(5.0)
 
 
 @dataclass(frozen=True)
@@ -98,6 +131,11 @@ class RasterOptions:
     accel_mm_s2: float = 2000.0
     lift_mm: float = 100.0
     surface_spacing: bool = True
+    film_tolerance: float | None = None
+    min_nozzle_z_mm: float = -math.inf
+    fit_lattice: bool = True
+    film_select: bool = True
+    preferred_axis: tuple[float, float, float] | None = None
 
     @classmethod
     def from_planning(cls, spec) -> "RasterOptions":
@@ -117,6 +155,9 @@ class RasterOptions:
             accel_mm_s2=spec.accel_mm_s2,
             lift_mm=spec.approach_mm,
             surface_spacing=spec.surface_spacing,
+            preferred_axis=spec.preferred_stroke_axis,
+            min_nozzle_z_mm=spec.min_nozzle_z_mm,
+            film_select=spec.speed_fit,
         )
 
 
@@ -199,6 +240,8 @@ class Candidate:
     time_s: float
     plane: PlaneFrame = field(repr=False)
     coverage: float = 1.0
+    lattice: str = "periodic"
+    film_within: float = math.nan
 
     @property
     def start_mm(self) -> np.ndarray:
@@ -229,6 +272,8 @@ class Candidate:
             "connect_length_mm": self.connect_length_mm,
             "time_s": self.time_s,
             "coverage": self.coverage,
+            "lattice": self.lattice,
+            "film_within": None if math.isnan(self.film_within) else self.film_within,
         }
 
 
@@ -270,6 +315,8 @@ class _PatchGeometry:
     vertex_normals: np.ndarray
     boundary: np.ndarray  # (e, 2, 3) segment end points
     free: np.ndarray  # (e,) bool
+    surface_tree: cKDTree | None = None  # points on the part's surface near the patch (gun head clearance)
+    min_nozzle_z_mm: float = -math.inf
 
 
 def _boundary(part: Part, patch: Patch, labels: np.ndarray, sharp_rad: float) -> tuple[np.ndarray, np.ndarray]:
@@ -324,14 +371,37 @@ def _smoothed_vertex_normals(sub: trimesh.Trimesh, radius: float, reference: np.
     return out
 
 
-def patch_geometry(part: Part, patch: Patch, labels: np.ndarray, options: RasterOptions, gun: GunModel) -> _PatchGeometry:
+def patch_geometry(part: Part, patch: Patch, labels: np.ndarray, options: RasterOptions, gun: GunModel,
+                   tree: cKDTree | None = None) -> _PatchGeometry:
     faces = np.asarray(part.mesh.faces)[patch.faces]
     used, inv = np.unique(faces.ravel(), return_inverse=True)
     sub = trimesh.Trimesh(np.asarray(part.mesh.vertices)[used], inv.reshape(-1, 3), process=False)
     radius = options.normal_smoothing_mm or gun.half_width_mm
     vn = _smoothed_vertex_normals(sub, radius, patch.normal)
     seg, free = _boundary(part, patch, labels, options.sharp_edge_rad)
-    return _PatchGeometry(sub, part.mesh, vn, seg, free)
+    return _PatchGeometry(sub, part.mesh, vn, seg, free, surface_tree(part)[0] if tree is None else tree,
+                          options.min_nozzle_z_mm)
+
+
+def surface_tree(part: Part, step_mm: float = HEAD_SAMPLE_MM) -> tuple[cKDTree, np.ndarray]:
+    """A KD-tree of points every <= step_mm on the part's faces (their subdivided vertices and face
+    centres), and the points (m, 3) mm: for clearance tests of the gun head and of gun-off moves."""
+    v, f = trimesh.remesh.subdivide_to_size(np.asarray(part.mesh.vertices), np.asarray(part.mesh.faces),
+                                            max_edge=step_mm)
+    pts = np.vstack([v, np.asarray(v)[f].mean(axis=1)])
+    return cKDTree(pts), pts
+
+
+def minimax_normal(normals: np.ndarray, start: np.ndarray, iterations: int = 200) -> np.ndarray:
+    """The unit direction whose largest angle to the unit normals (m, 3) is (about) the smallest: the
+    centre of their smallest enclosing cone (Badoiu-Clarkson: step toward the farthest normal by 1/(k+1))."""
+    nr = np.asarray(normals, dtype=float)
+    n = np.asarray(start, dtype=float) / np.linalg.norm(start)
+    for k in range(1, iterations + 1):
+        far = nr[int(np.argmin(nr @ n))]
+        n = n + (far - n) / (k + 1)
+        n /= np.linalg.norm(n)
+    return n
 
 
 def plane_frames(patch: Patch, part: Part, projection: str) -> list[PlaneFrame]:
@@ -341,6 +411,8 @@ def plane_frames(patch: Patch, part: Part, projection: str) -> list[PlaneFrame]:
     for kind in kinds:
         if kind == "best-fit":
             n = patch.normal
+            if patch.max_deviation_rad > WIDE_PATCH_RAD:  # a patch that turns a corner: the bisecting plane
+                n = minimax_normal(part.face_normals[patch.faces], n)
         else:  # the paper's rule: the coordinate plane with the largest projected area
             nr = part.face_normals[patch.faces]
             a = part.face_areas_mm2[patch.faces]
@@ -427,6 +499,7 @@ class _Line2D:
     s1: float
     core0: float = -math.inf
     core1: float = math.inf
+    speed_scale: float = 1.0
 
 
 def surface_arc(tri_st: np.ndarray, normals_etn: np.ndarray, areas: np.ndarray, w: float, bin_mm: float = 5.0
@@ -451,13 +524,76 @@ def surface_arc(tri_st: np.ndarray, normals_etn: np.ndarray, areas: np.ndarray, 
     return edges, arc
 
 
+@dataclass(frozen=True)
+class LatticeFit:
+    """Stroke lines across a band free at both sides (module docstring, step 3): the fewest lines whose
+    1D film (the sum of one pass's lateral profile over the lines) keeps within +-tolerance over the
+    whole band, edges included, with the line spacing free (w_min .. 2 a) and the speed setting the level.
+
+    gun: its `stroke_profile`; w_mm, v_mm_s: the periodic raster's spacing and speed (the speed scale of a
+    fit is relative to them); tolerance: the ripple allowed."""
+
+    gun: GunModel
+    w_mm: float
+    v_mm_s: float
+    tolerance: float
+    w_min_mm: float = 40.0
+    sample_mm: float = 2.0
+
+    def fit(self, lo: float, hi: float, inset_lo: float | None = None, inset_hi: float | None = None
+            ) -> tuple[np.ndarray, float, float]:
+        """(centres (n,), speed scale, film ripple) for the band [lo, hi] (mm along the surface); a side
+        with an inset keeps its outermost line at least that far inside (a closed side)."""
+        span = max(hi - lo, 0.0)
+        x = np.linspace(lo, hi, max(3, int(math.ceil(span / self.sample_mm)) + 1))
+        mid = 0.5 * (lo + hi)
+        w_hi = 2.0 * self.gun.half_width_mm
+        ws = np.arange(self.w_min_mm, w_hi + 0.5, 1.0)
+        n_lo = max(1, int(math.ceil(span / w_hi)))  # fewer lines than this leave a gap
+        n_max = max(n_lo, int(math.ceil(span / self.w_mm)) + 2)
+        best = None
+        for n in range(n_lo, n_max + 1):
+            wn = np.array([0.0]) if n == 1 else ws
+            c = mid + (np.arange(n)[None, :] - (n - 1) / 2.0) * wn[:, None]  # (k, n)
+            ok = np.ones(len(wn), dtype=bool)
+            if inset_lo is not None:
+                ok &= c[:, 0] >= lo + inset_lo - 1e-9
+            if inset_hi is not None:
+                ok &= c[:, -1] <= hi - inset_hi + 1e-9
+            if not ok.any():
+                continue
+            c = c[ok]
+            f = self.gun.stroke_profile(x[None, :, None] - c[:, None, :], 1.0).sum(axis=2)  # (k, m)
+            fmax, fmin = f.max(axis=1), f.min(axis=1)
+            dev = np.where(fmax > 0, (fmax - fmin) / np.maximum(fmax + fmin, 1e-300), 1.0)
+            i = int(np.argmin(dev))
+            cand = (float(dev[i]), n, c[i], 0.5 * float(fmax[i] + fmin[i]))
+            if best is None or cand[0] < best[0] - 1e-4:
+                best = cand
+            if cand[0] <= self.tolerance:
+                best = cand
+                break
+        if best is None:  # the insets leave no room: one line at the middle
+            p = self.gun.stroke_profile(x - mid, 1.0)
+            best = (1.0, 1, np.array([mid]), 0.5 * float(p.max() + p.min()))
+        dev, _, centres, level = best
+        p = self.gun.stroke_profile(np.linspace(0.0, self.w_mm, 401)[:, None] - self.w_mm * np.arange(-3, 4), 1.0)
+        periodic = 0.5 * float(p.sum(axis=1).max() + p.sum(axis=1).min())
+        return centres, level / periodic, dev
+
+
 def raster_lines(tri_st: np.ndarray, seg_st: np.ndarray, free: np.ndarray, w: float, ext_along: float,
-                 margin_free: float, arc: tuple[np.ndarray, np.ndarray] | None = None) -> list[_Line2D]:
+                 margin_free: float, arc: tuple[np.ndarray, np.ndarray] | None = None,
+                 closed: tuple[float | None, float | None] = (None, None),
+                 lattice: LatticeFit | None = None) -> list[_Line2D]:
     """2D strokes in (s, t) coordinates (s along the strokes) for a patch whose projected triangles are
     tri_st (m, 3, 2) and boundary segments seg_st (e, 2, 2) with kinds `free` (module docstring, step 3-4).
 
     arc: (t_grid, arc_grid) from `surface_arc`; the lines are then spaced w apart along the surface, not
-    along the plane (None: the plane)."""
+    along the plane (None: the plane). closed: for the low-t and high-t sides, None (open) or the inset
+    (mm along the surface) of the outermost stroke from a free edge the gun cannot pass (a concave
+    corner, step 3): the raster is anchored there. lattice: where given, a band free at both sides gets
+    its lines from `LatticeFit.fit` (spacing and speed fitted to the band) instead of the periodic w."""
     t_all = tri_st[..., 1]
     t_min, t_max = float(t_all.min()), float(t_all.max())
     if arc is None:
@@ -470,11 +606,19 @@ def raster_lines(tri_st: np.ndarray, seg_st: np.ndarray, free: np.ndarray, w: fl
     free_hi, t_hi = _side(seg_t, seg_len, free, t_max, 1, w)
     lo = to_arc(t_lo) - margin_free if free_lo else to_arc(t_lo) + w / 2
     hi = to_arc(t_hi) + margin_free if free_hi else to_arc(t_hi) - w / 2
+    anchor_lo, anchor_hi = not free_lo, not free_hi
+    if free_lo and closed[0] is not None:
+        lo, anchor_lo = to_arc(t_lo) + closed[0], True
+    if free_hi and closed[1] is not None:
+        hi, anchor_hi = to_arc(t_hi) - closed[1], True
     span = hi - lo
     n = 1 + max(0, int(math.ceil(span / w - EDGE_SLACK)))  # the lattice may fall short by EDGE_SLACK w
-    if free_lo and not free_hi:  # anchor the outermost stroke half a spacing inside a shared border
+    scale = 1.0
+    if lattice is not None and free_lo and free_hi:
+        a_s, scale, _ = lattice.fit(to_arc(t_lo), to_arc(t_hi), closed[0], closed[1])
+    elif anchor_hi and not anchor_lo:  # anchor the outermost stroke half a spacing inside a shared border
         a_s = hi - (n - 1 - np.arange(n)) * w
-    elif free_hi and not free_lo:
+    elif anchor_lo and not anchor_hi:
         a_s = lo + np.arange(n) * w
     else:
         ac = 0.5 * (lo + hi) if span > 0 else to_arc(0.5 * (t_min + t_max))
@@ -511,7 +655,7 @@ def raster_lines(tri_st: np.ndarray, seg_st: np.ndarray, free: np.ndarray, w: fl
             s0 = c0 - (ext_along if f0 else 0.0)
             s1 = c1 + (ext_along if f1 else 0.0)
             if s1 - s0 >= MIN_STROKE_MM:
-                lines.append(_Line2D(j, float(tj), float(s0), float(s1), float(c0), float(c1)))
+                lines.append(_Line2D(j, float(tj), float(s0), float(s1), float(c0), float(c1), scale))
     return lines
 
 
@@ -556,33 +700,108 @@ def _map_lines(lines: list[_Line2D], plane: PlaneFrame, theta: float, geom: _Pat
         surf[miss] = plane.to3d(st[miss], hv[vi])
         normal[miss] = geom.vertex_normals[vi]
     normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-    z = -normal
-    y = d3[None, :] - np.einsum("ij,j->i", z, d3)[:, None] * z
+    z0 = -normal
+    y = d3[None, :] - np.einsum("ij,j->i", z0, d3)[:, None] * z0
     y /= np.linalg.norm(y, axis=1, keepdims=True)
-    x = np.cross(y, z)
-    rot = np.stack([x, y, z], axis=2)
-    pos = surf + gun.standoff_mm * normal
-    ok = ~_blocked(geom.whole, pos, z, gun.standoff_mm)
+    x0 = np.cross(y, z0)
+
+    def poses(idx: np.ndarray, tilt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Nozzle positions, frames and clear flags of samples idx with the spray axis tilted by `tilt`
+        about the travel axis (the aim point stays)."""
+        c, s_ = math.cos(tilt), math.sin(tilt)
+        z = c * z0[idx] + s_ * x0[idx]
+        x = np.cross(y[idx], z)
+        pos = surf[idx] - gun.standoff_mm * z
+        ok = ~_blocked(geom.whole, pos, z, gun.standoff_mm, got[idx]) & _clear(geom, pos, z)
+        return pos, np.stack([x, y[idx], z], axis=2), ok
+
     strokes = []
     start = 0
     for ln, k in zip(lines, counts):
         sl = np.arange(start, start + k)
         start += k
         need = min(0.5 * w_mm, 0.5 * (min(ln.core1, ln.s1) - max(ln.core0, ln.s0)))
+        # the gun tilts about the travel axis (least tilt first) where the head would otherwise come too
+        # close to the part (a concave corner) over most of the line's band; only a line on the patch tilts
+        best = None
+        band = float(core[sl].sum())
+        for tilt in (TILTS_RAD if got[sl].any() else TILTS_RAD[:1]):  # a line beyond the patch: no tilt
+            pos, rot, ok = poses(sl, tilt)
+            kept = float(core[sl][ok].sum())
+            if best is None or kept > best[0] + 0.5:
+                best = (kept, pos, rot, ok)
+            if kept >= (TILT_TRIGGER if tilt == 0.0 else TILT_ENOUGH) * band:
+                break
+        _, pos, rot, ok = best
         # split at blocked samples; keep the runs that pass over the patch's band for at least half a
         # spacing (or half the band's length), not runs that are only extension
-        run_id = np.cumsum(np.concatenate([[1], np.diff(ok[sl].astype(int)) != 0]))
-        for r in np.unique(run_id[ok[sl]]):
-            idx = sl[(run_id == r) & ok[sl]]
-            if len(idx) >= 2 and core[idx].sum() * step >= need:
-                a, b = idx[0], idx[-1] + 1
-                strokes.append(Stroke(pos[a:b], rot[a:b], surf[a:b], float(speed), patch_index, ln.line))
+        run_id = np.cumsum(np.concatenate([[1], np.diff(ok.astype(int)) != 0]))
+        for r in np.unique(run_id[ok]):
+            loc = np.flatnonzero((run_id == r) & ok)
+            if len(loc) >= 2 and core[sl[loc]].sum() * step >= need:
+                a, b = loc[0], loc[-1] + 1
+                strokes.append(Stroke(pos[a:b], rot[a:b], surf[sl[a]:sl[a] + (b - a)], float(speed * ln.speed_scale),
+                                      patch_index, ln.line))
     return strokes
 
 
-def _blocked(mesh: trimesh.Trimesh, nozzle: np.ndarray, spray: np.ndarray, standoff: float) -> np.ndarray:
+def _line_blocked(lines: list[_Line2D], strokes: list[Stroke], line: int) -> bool:
+    """Whether raster line `line` lost most of its length to blocked nozzle samples (under half kept)."""
+    total = sum(ln.s1 - ln.s0 for ln in lines if ln.line == line)
+    kept = sum(s.length_mm for s in strokes if s.line == line)
+    return total > 0 and kept < CLOSED_KEPT_FRACTION * total
+
+
+def _closed_side_raster(tri_st, seg_st, geom: _PatchGeometry, w: float, ext_along: float, margin: float, arc,
+                        plane: PlaneFrame, theta: float, gun: GunModel, speed: float, step: float,
+                        patch_index: int, lattice: LatticeFit | None = None) -> tuple[list[_Line2D], list[Stroke]]:
+    """Raster lines and their strokes (module docstring, step 3), re-anchored at a free side the gun cannot
+    pass: when the outermost line at a free side is mostly blocked (a concave corner: the nozzle would be
+    inside the neighbouring geometry), the lattice is anchored at that side with its outermost line
+    w - a_eff inside the edge (the free-edge rule without the margin beyond it), moved further in by
+    steps of CLOSED_STEP w up to w / 2 until that line is clear."""
+    lines = raster_lines(tri_st, seg_st, geom.free, w, ext_along, margin, arc, lattice=lattice)
+    if not lines:
+        return lines, []
+    strokes = _map_lines(lines, plane, theta, geom, gun, speed, step, patch_index, w)
+    first, last = min(ln.line for ln in lines), max(ln.line for ln in lines)
+    closed_lo, closed_hi = _line_blocked(lines, strokes, first), _line_blocked(lines, strokes, last)
+    if not (closed_lo or closed_hi) or (first == last):
+        return lines, strokes
+    inset0 = max(0.0, -margin)
+    for k in range(int(math.floor((w / 2 - inset0) / (CLOSED_STEP * w))) + 1):
+        inset = inset0 + k * CLOSED_STEP * w
+        closed = (inset if closed_lo else None, inset if closed_hi else None)
+        cand = raster_lines(tri_st, seg_st, geom.free, w, ext_along, margin, arc, closed, lattice)
+        if not cand:
+            continue
+        got = _map_lines(cand, plane, theta, geom, gun, speed, step, patch_index, w)
+        a, b = min(ln.line for ln in cand), max(ln.line for ln in cand)
+        if not ((closed_lo and _line_blocked(cand, got, a)) or (closed_hi and _line_blocked(cand, got, b))):
+            return cand, got
+    return lines, strokes
+
+
+def _clear(geom: _PatchGeometry, nozzle: np.ndarray, spray: np.ndarray) -> np.ndarray:
+    """(n,) bool: the gun head (the HEAD_LENGTH_MM behind the nozzle along -spray) keeps HEAD_CLEARANCE_MM
+    from the part's surface, and the nozzle is at or above min_nozzle_z_mm."""
+    ok = nozzle[:, 2] >= geom.min_nozzle_z_mm
+    if geom.surface_tree is None:
+        return ok
+    for k in (0.25 * HEAD_LENGTH_MM, 0.75 * HEAD_LENGTH_MM):  # a ball of HEAD_CLEARANCE_MM + L/4 round each
+        d, _ = geom.surface_tree.query(nozzle[ok] - k * spray[ok],
+                                       distance_upper_bound=HEAD_CLEARANCE_MM + 0.25 * HEAD_LENGTH_MM)
+        sub = np.flatnonzero(ok)
+        ok[sub[np.isfinite(d)]] = False
+    return ok
+
+
+def _blocked(mesh: trimesh.Trimesh, nozzle: np.ndarray, spray: np.ndarray, standoff: float,
+             on_surface: np.ndarray | None = None) -> np.ndarray:
     """(n,) bool: nozzle positions inside the part (the first face behind the nozzle is met from inside)
-    or with part geometry in front of the nozzle at less than NOZZLE_CLEARANCE x standoff."""
+    or with part geometry in front of the nozzle at less than NOZZLE_CLEARANCE x standoff; where
+    on_surface (n,) is true (the sample aims at a point on the patch) the spray must reach that point:
+    nothing in front of the nozzle closer than standoff - AIM_SLACK_MM."""
     n = len(nozzle)
     bad = np.zeros(n, dtype=bool)
     back = -spray
@@ -593,8 +812,130 @@ def _blocked(mesh: trimesh.Trimesh, nozzle: np.ndarray, spray: np.ndarray, stand
     hit, ri, ti = mesh.ray.intersects_location(nozzle, spray, multiple_hits=False)
     if len(ri):
         d = np.linalg.norm(hit - nozzle[ri], axis=1)
-        bad[ri[d < NOZZLE_CLEARANCE * standoff]] = True
+        limit = np.full(len(ri), NOZZLE_CLEARANCE * standoff)
+        if on_surface is not None:
+            limit = np.where(on_surface[ri], standoff - AIM_SLACK_MM, limit)
+        bad[ri[d < limit]] = True
     return bad
+
+
+# --------------------------------------------------------------------------------------------- film
+
+
+def film_figures(film_mm: np.ndarray, areas_mm2: np.ndarray, target_mm: float, tolerance: float) -> dict:
+    """Area-weighted mean, min, max (relative to target) and the area fraction within +-tolerance."""
+    rel = np.asarray(film_mm, dtype=float) / target_mm
+    a = np.asarray(areas_mm2, dtype=float)
+    return {"mean_rel": float(np.average(rel, weights=a)), "min_rel": float(rel.min()), "max_rel": float(rel.max()),
+            "within_tolerance_area_fraction": float(a[np.abs(rel - 1.0) <= tolerance].sum() / a.sum())}
+
+
+def _resample(stroke: Stroke, step_mm: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """Poses every step_mm along a stroke (cell centres): positions (k, 3), rotations (k, 3, 3), cell length."""
+    p, r = stroke.positions_mm, stroke.rotations
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    k = max(1, int(math.ceil(arc[-1] / step_mm)))
+    ds = arc[-1] / k
+    u = (np.arange(k) + 0.5) * ds
+    pos = np.stack([np.interp(u, arc, p[:, i]) for i in range(3)], axis=1)
+    rot = r[np.clip(np.searchsorted(arc, u) - 1, 0, len(p) - 2)]
+    return pos, rot, ds
+
+
+def stroke_influence(gun: GunModel, strokes: list[Stroke], points_mm: np.ndarray, normals: np.ndarray,
+                     mesh=None, step_mm: float = 4.0, occlusion_step_mm: float = 24.0) -> np.ndarray:
+    """(m, k) film (mm) that each of k strokes lays at m surface points when flown at 1 mm/s, by the 3D
+    deposition law (opl.deposition), with the part's self-occlusion when mesh is given (a ray from the
+    point to the nozzle that meets the part first blocks it, tested every occlusion_step_mm of the stroke)."""
+    pts = np.asarray(points_mm, dtype=float)
+    nrm = np.asarray(normals, dtype=float)
+    out = np.zeros((len(pts), len(strokes)))
+    reach = gun.standoff_mm + 2.0 * max(gun.half_width_mm, gun.half_length_mm)
+    for j, s in enumerate(strokes):
+        pos, rot, ds = _resample(s, step_mm)
+        lo, hi = pos.min(axis=0) - reach, pos.max(axis=0) + reach
+        near = np.flatnonzero(((pts >= lo) & (pts <= hi)).all(axis=1))
+        if len(near) == 0:
+            continue
+        every = max(1, int(round(occlusion_step_mm / step_mm)))
+        film = np.zeros(len(near))
+        for a in range(0, len(pos), 64):
+            rate = deposition_rate(gun, pos[a:a + 64], rot[a:a + 64], pts[near], nrm[near])  # (c, n)
+            if mesh is not None:
+                rate *= _visible(mesh, pos[a:a + 64], pts[near], nrm[near], rate > 0, every)
+            film += rate.sum(axis=0) * ds
+        out[near, j] = film
+    return out
+
+
+def _visible(mesh, apex: np.ndarray, pts: np.ndarray, nrm: np.ndarray, wet: np.ndarray, every: int) -> np.ndarray:
+    """(c, n) 1.0 where the segment from each point to each apex is clear of the part, tested at every
+    `every`-th apex and held for the apexes around it; 0.0 where blocked."""
+    c = len(apex)
+    keys = np.arange(0, c, every)
+    vis = np.ones(wet.shape)
+    for i, key in enumerate(keys):
+        rows = slice(key, min(c, key + every))
+        cols = np.flatnonzero(wet[rows].any(axis=0))
+        if len(cols) == 0:
+            continue
+        origin = pts[cols] + 0.5 * nrm[cols]
+        ray = apex[min(c - 1, key + every // 2)] - origin
+        dist = np.linalg.norm(ray, axis=1)
+        hit, ri, _ = mesh.ray.intersects_location(origin, ray / dist[:, None], multiple_hits=False)
+        if len(ri):
+            blocked = np.linalg.norm(hit - origin[ri], axis=1) < dist[ri] - 1.0
+            vis[rows, cols[ri[blocked]]] = 0.0
+    return vis
+
+
+def fit_speeds(influence: np.ndarray, areas_mm2: np.ndarray, target_mm: float, speeds_mm_s: np.ndarray,
+               tolerance: float = 0.05, slowest: float = SLOWEST, fastest: float = FASTEST,
+               v_max_mm_s: float = math.inf) -> np.ndarray:
+    """Stroke speeds (k,) that put as much of the area as they can within target +- tolerance.
+
+    The film is linear in u = 1 / v: film = influence (m, k) @ u (influence at 1 mm/s). Two starts: the
+    raster's speeds and the bounded least-squares fit of sum a (film / target - 1)^2; from each, L-BFGS-B
+    on a saturating loss sum a (1 - exp(-(max(0, |e| - tolerance / 2) / (tolerance / 2))^2)), e = film /
+    target - 1, which counts a point far outside the band no more than one just outside (it is lost either
+    way), so a few overlaps at borders do not drag the rest of the film off target. The speeds with the
+    largest area fraction within the band win (the raster's speeds if nothing beats them). Each speed
+    stays within [slowest, fastest] x its raster speed and at or under v_max_mm_s."""
+    v0 = np.asarray(speeds_mm_s, dtype=float)
+    area = np.asarray(areas_mm2, dtype=float)
+    area = area / area.sum()
+    rel = influence / target_mm
+    used = np.abs(rel).sum(axis=0) > 0
+    u0 = 1.0 / v0
+    if not used.any():
+        return v0.copy()
+    lo = 1.0 / np.minimum(fastest * v0, v_max_mm_s)
+    hi = 1.0 / (slowest * v0)
+    lo, hi = np.where(used, lo, u0), np.where(used, hi, u0)
+    w = np.sqrt(area)
+    ls = u0.copy()
+    ls[used] = lsq_linear(rel[:, used] * w[:, None], w, bounds=(lo[used], hi[used]), method="bvls").x
+    half = 0.5 * tolerance
+
+    def within(u):
+        return float(area[np.abs(rel @ u - 1.0) <= tolerance].sum())
+
+    def loss(u):
+        e = rel @ u - 1.0
+        excess = np.maximum(np.abs(e) - half, 0.0) / half
+        g = np.exp(-excess**2)
+        f = float(np.sum(area * (1.0 - g)))
+        de = area * g * 2.0 * excess / half * np.sign(e)
+        return f, rel.T @ de
+
+    best, best_in = u0, within(u0)
+    for start in (np.clip(u0, lo, hi), ls):
+        for u in (start, minimize(loss, start, jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi)),
+                                  options={"maxiter": 200}).x):
+            got = within(u)
+            if got > best_in + 1e-12:
+                best, best_in = u, got
+    return 1.0 / best
 
 
 # ----------------------------------------------------------------------------------------- patterns
@@ -670,24 +1011,31 @@ def effective_half_width_mm(gun: GunModel, w_mm: float, tolerance: float = 0.05)
 
 
 def plan_patch(part: Part, patch: Patch, labels: np.ndarray, gun: GunModel, spacing: SpacingResult,
-               options: RasterOptions = RasterOptions()) -> PatchRaster:
+               options: RasterOptions = RasterOptions(), tree: cKDTree | None = None) -> PatchRaster:
     """All candidate rasters of a patch, scored, with the chosen one (module docstring).
 
     labels: (n_faces,) patch index of every part face, -1 for faces not painted (to tell shared borders
-    from free edges). spacing: w_mm and v_mm_s of the raster.
+    from free edges). spacing: w_mm and v_mm_s of the raster. tree: `surface_tree(part)[0]`, built here when
+    not given (a planner of several patches builds it once).
     """
-    geom = patch_geometry(part, patch, labels, options, gun)
+    geom = patch_geometry(part, patch, labels, options, gun, tree)
     w, v = spacing.w_mm, spacing.v_mm_s
     ext_along = gun.half_length_mm if options.edge_overspray_along_mm is None else options.edge_overspray_along_mm
     if options.edge_overspray_across_mm is None:
-        margin = effective_half_width_mm(gun, w, spacing.tolerance) - w
+        tol = spacing.tolerance if options.film_tolerance is None else options.film_tolerance
+        margin = effective_half_width_mm(gun, w, tol) - w
     else:
         margin = options.edge_overspray_across_mm
+    lattice = None
+    if options.fit_lattice:
+        lattice = LatticeFit(gun, w, v, spacing.tolerance if math.isfinite(spacing.tolerance) else spacing.max_rel_dev)
     tri3 = np.asarray(part.mesh.vertices)[np.asarray(part.mesh.faces)[patch.faces]]
     areas = part.face_areas_mm2[patch.faces]
     face_n = part.face_normals[patch.faces]
     centers = part.face_centers_mm[patch.faces]
     cands: list[Candidate] = []
+    axes: list[np.ndarray] = []  # each candidate's stroke direction in the world
+    keys: list[tuple] = []  # candidates with the same key have the same strokes (they differ in pattern)
     blocked_everywhere = False
     for plane in plane_frames(patch, part, options.projection):
         tri2 = plane.to2d(tri3)
@@ -699,32 +1047,70 @@ def plan_patch(part: Part, patch: Patch, labels: np.ndarray, gun: GunModel, spac
             e3 = -math.sin(theta) * plane.u + math.cos(theta) * plane.v
             etn = face_n @ np.column_stack([d3, e3, plane.normal])
             arc = surface_arc(tri_st, etn, areas, w) if options.surface_spacing else None
-            lines = raster_lines(tri_st, seg2 @ rot.T, geom.free, w, ext_along, margin, arc)
-            if not lines:
-                continue
-            strokes = _map_lines(lines, plane, theta, geom, gun, v, options.step_mm, patch.index, w)
-            if not strokes:
-                blocked_everywhere = True
-                continue
-            cover = coverage(strokes, centers, areas, COVER_RADIUS * w)
-            for pattern in options.patterns:
-                ordered, conns = order_strokes(strokes, pattern, plane.normal, options.lift_mm)
-                legs = []
-                for i, s in enumerate(ordered):
-                    legs.append(s.positions_mm)
-                    if i < len(conns):
-                        legs.append(conns[i])
-                figs = plan_figures(legs, [s.direction for s in ordered])
-                conn_len = [float(np.linalg.norm(np.diff(c, axis=0), axis=1).sum()) for c in conns]
-                t = cycle_time_s([s.length_mm for s in ordered], v, conn_len, options.travel_speed_mm_s,
-                                 options.accel_mm_s2)
-                cands.append(Candidate(patch.index, plane.kind, theta, pattern, tuple(ordered), tuple(conns), figs,
-                                       t, plane, cover))
+            done: list[np.ndarray] = []
+            for lat_kind, lat in (("periodic", None), ("fitted", lattice)):
+                if lat_kind == "fitted" and lattice is None:
+                    continue
+                lines, strokes = _closed_side_raster(tri_st, seg2 @ rot.T, geom, w, ext_along, margin, arc,
+                                                     plane, theta, gun, v, options.step_mm, patch.index, lat)
+                if not lines:
+                    continue
+                ts = np.array(sorted({ln.t for ln in lines}))
+                if any(len(d) == len(ts) and np.allclose(d, ts, atol=0.5) for d in done):
+                    continue  # the fitted lattice is the periodic one (a shared side)
+                done.append(ts)
+                if not strokes:
+                    blocked_everywhere = True
+                    continue
+                cover = coverage(strokes, centers, areas, COVER_RADIUS * w)
+                for pattern in options.patterns:
+                    ordered, conns = order_strokes(strokes, pattern, plane.normal, options.lift_mm)
+                    legs = []
+                    for i, s in enumerate(ordered):
+                        legs.append(s.positions_mm)
+                        if i < len(conns):
+                            legs.append(conns[i])
+                    figs = plan_figures(legs, [s.direction for s in ordered])
+                    conn_len = [float(np.linalg.norm(np.diff(c, axis=0), axis=1).sum()) for c in conns]
+                    t = cycle_time_s([s.length_mm for s in ordered], v, conn_len, options.travel_speed_mm_s,
+                                     options.accel_mm_s2)
+                    cands.append(Candidate(patch.index, plane.kind, theta, pattern, tuple(ordered), tuple(conns),
+                                           figs, t, plane, cover, lat_kind))
+                    axes.append(d3)
+                    keys.append((plane.kind, round(theta, 9), lat_kind))
     if not cands:
         why = ("the nozzle would be inside or right behind the part on every raster line" if blocked_everywhere
                else "no raster line crosses it")
         raise PlanningError(f"patch {patch.index} ({len(patch.faces)} faces, {patch.area_mm2:.0f} mm^2): {why}")
     scores = g_scores([c.figures for c in cands], options.score_weights)
+    preferred = None
+    if options.preferred_axis is not None:
+        axis = np.asarray(options.preferred_axis, dtype=float)
+        cos = np.abs(np.array(axes) @ (axis / np.linalg.norm(axis)))
+        preferred = cos >= math.cos(PREFERRED_AXIS_RAD)
+    film: dict[tuple, float] = {}
+
+    def quality(idx: np.ndarray) -> np.ndarray:
+        for i in idx:
+            if keys[i] not in film:
+                film[keys[i]] = film_quality(part, patch, cands[i].strokes, gun, spacing.target_mm, film_tol)
+        return np.array([film[keys[i]] for i in idx])
+
+    film_tol = spacing.tolerance if options.film_tolerance is None else options.film_tolerance
     chosen = select(scores.g, np.array([c.time_s for c in cands]), options.time_slack,
-                    np.array([c.coverage for c in cands]))
+                    np.array([c.coverage for c in cands]), preferred=preferred,
+                    quality=quality if options.film_select else None)
+    cands = [replace(c, film_within=film.get(k, math.nan)) for c, k in zip(cands, keys)]
     return PatchRaster(patch, tuple(cands), scores, chosen)
+
+
+def film_quality(part: Part, patch: Patch, strokes, gun: GunModel, target_mm: float, tolerance: float) -> float:
+    """The predicted area fraction of the patch's faces within target +- tolerance after the strokes are
+    flown at fitted speeds (`stroke_influence` with the part's occlusion on a coarser step, `fit_speeds`)."""
+    faces = patch.faces
+    infl = stroke_influence(gun, list(strokes), part.face_centers_mm[faces], part.face_normals[faces], part.mesh,
+                            step_mm=QUALITY_STEP_MM, occlusion_step_mm=4 * QUALITY_STEP_MM)
+    v0 = np.array([s.speed_mm_s for s in strokes])
+    area = part.face_areas_mm2[faces]
+    v = fit_speeds(infl, area, target_mm, v0, tolerance)
+    return film_figures(infl @ (1.0 / v), area, target_mm, tolerance)["within_tolerance_area_fraction"]

@@ -23,7 +23,7 @@ from .gun import GUN_PRESETS, MODEL_KINDS, EllipticalBetaGun, GunModel, Paraboli
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb")
 UNITS_MM = {"mm": 1.0, "m": 1000.0}
-SEGMENTATION_METHODS = ("none", "kmeans", "curvature-kmeans", "planar")
+SEGMENTATION_METHODS = ("none", "smooth", "kmeans", "curvature-kmeans", "planar")
 SEQUENCING_METHODS = ("aco", "exact", "greedy")
 SEQUENCING_COSTS = ("distance", "time")
 SPACING_METHODS = ("periodic", "seed")
@@ -90,7 +90,7 @@ class CoatingSpec:
 class PlanningSpec:
     """How the tool path is planned. Lengths mm, speeds mm/s, angles rad (degrees in the file).
 
-    segmentation: "none" | "kmeans" | "curvature-kmeans" | "planar". patches: int K or "auto".
+    segmentation: "none" | "smooth" | "kmeans" | "curvature-kmeans" | "planar". patches: int K or "auto".
     max_patches, patch_cost_rad: the "auto" enumeration K = 1..max_patches minimising
     flatness (area-weighted mean normal deviation, rad) + patch_cost_rad * number of patches.
     curvature_weight_mm: A in Q_i = 1 + A |K_i + H_i|; normal_weight: weight of the normal term of the
@@ -140,6 +140,9 @@ class PlanningSpec:
     travel_speed_mm_s: float = 500.0
     accel_mm_s2: float = 2000.0
     surface_spacing: bool = True
+    speed_fit: bool = True
+    preferred_stroke_axis: tuple[float, float, float] | None = None
+    min_nozzle_z_mm: float = -math.inf
 
 
 @dataclass(frozen=True)
@@ -468,6 +471,9 @@ def _parse_planning(t: _Table) -> PlanningSpec:
         travel_speed_mm_s=t.finite("travel_speed_mm_s", d.travel_speed_mm_s, lo=0.0, lo_open=True),
         accel_mm_s2=t.finite("accel_mm_s2", d.accel_mm_s2, lo=0.0, lo_open=True),
         surface_spacing=t.boolean("surface_spacing", d.surface_spacing),
+        speed_fit=t.boolean("speed_fit", d.speed_fit),
+        preferred_stroke_axis=t.vector("preferred_stroke_axis", None),
+        min_nozzle_z_mm=t.finite("min_nozzle_z_mm", d.min_nozzle_z_mm),
     )
     t.close()
     return _check_planning_values(spec, t.source)
@@ -483,6 +489,9 @@ def _check_planning_values(spec: PlanningSpec, source: str) -> PlanningSpec:
     if spec.sequencing not in SEQUENCING_METHODS:
         raise ConfigError(f"{source}: [planning] sequencing = {spec.sequencing!r} is not one of "
                           f"{', '.join(SEQUENCING_METHODS)}")
+    if spec.preferred_stroke_axis is not None and not any(abs(x) > 0 for x in spec.preferred_stroke_axis):
+        raise ConfigError(f"{source}: [planning] preferred_stroke_axis = {list(spec.preferred_stroke_axis)} "
+                          f"must be a non-zero direction")
     if spec.spacing_tolerance is not None and not (0.0 < spec.spacing_tolerance < 1.0):
         raise ConfigError(f"{source}: [planning] spacing_tolerance = {spec.spacing_tolerance:g} must be in (0, 1)")
     if spec.patches != "auto" and not (isinstance(spec.patches, int) and spec.patches >= 1):

@@ -7,6 +7,10 @@ same patches. Each connected component of the painted faces is at least one patc
 Methods:
 
 - "none": one patch per connected component of the painted faces.
+- "smooth": one patch per smooth region: the connected components of the painted faces once the edges
+  where two faces meet at more than `sharp_edge_rad` (a crease, a corner) are cut. A part made of smooth
+  sheets joined at creases (a chair's cushion, backrest top and front, legs) gets one patch per sheet,
+  whatever its curvature; the raster follows the curvature through the surface spacing and the gun axis.
 - "kmeans": plain Lloyd K-means on face centroids, area-weighted, k-means++ start.
 - "curvature-kmeans": the paper's curvature weighting, made to act. The paper's Q_i = 1 + A|K_i + H_i|
   multiplies all of face i's distances, so it never changes the nearest centre. Here each centre k has a
@@ -55,7 +59,7 @@ from scipy.sparse.csgraph import connected_components
 from .errors import ConfigError, GeometryError
 from .part import Part
 
-METHODS = ("none", "kmeans", "curvature-kmeans", "planar")
+METHODS = ("none", "smooth", "kmeans", "curvature-kmeans", "planar")
 KMEANS_MAX_ITER = 100
 VSA_MAX_ITER = 30
 VSA_REFINE_ITER = 8  # Lloyd iterations after each proxy insertion while growing K
@@ -73,6 +77,7 @@ class SegmentationParams:
     patch_cost_rad: float = math.radians(1.0)
     curvature_radius_mm: float = 20.0
     split_fraction: float = 0.25
+    sharp_edge_rad: float = math.radians(30.0)
 
 
 @dataclass(frozen=True)
@@ -147,6 +152,14 @@ def _painted(part: Part) -> _Faces:
     n_comp, comp = connected_components(graph, directed=False)
     return _Faces(ids, part.face_centers_mm[ids], part.face_normals[ids], part.face_areas_mm2[ids], graph,
                   int(n_comp), comp.astype(np.int64))
+
+
+def _smooth_labels(pf: _Faces, sharp_rad: float) -> np.ndarray:
+    """Connected components of the painted faces over the edges whose faces meet at <= sharp_rad."""
+    g = pf.graph.tocoo()
+    smooth = np.einsum("ij,ij->i", pf.normals[g.row], pf.normals[g.col]) >= math.cos(sharp_rad)
+    sub = csr_matrix((np.ones(smooth.sum()), (g.row[smooth], g.col[smooth])), shape=g.shape)
+    return connected_components(sub, directed=False)[1].astype(np.int64)
 
 
 def _plane_normal(normals: np.ndarray, areas: np.ndarray, centers: np.ndarray) -> np.ndarray:
@@ -417,6 +430,8 @@ def _check(method: str, k) -> None:
 def _labels(part: Part, pf: _Faces, method: str, k: int, seed: int, params: SegmentationParams) -> np.ndarray:
     if method == "none":
         return pf.comp.copy()
+    if method == "smooth":
+        return _smooth_labels(pf, params.sharp_edge_rad)
     rng = np.random.default_rng(seed)
     if method == "planar":
         vsa = _Vsa(pf, rng)
@@ -456,8 +471,8 @@ def choose_patch_count(part: Part, method: str = "planar", seed: int = 0,
         results.append(patches)
         return f + c * len(patches) < c * (k + 1)  # no larger K can score better
 
-    if method == "none":
-        record(1, pf.comp.copy())
+    if method in ("none", "smooth"):
+        record(1, _labels(part, pf, method, 1, seed, params))
     elif method == "planar":
         vsa = _Vsa(pf, np.random.default_rng(seed))
         k = len(vsa.seeds)
