@@ -149,7 +149,7 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
         joint_path = solve_toolpath(robot, planned.toolpath)
         progress(1.0)
     with stage("timing", clock, show_progress) as progress:
-        trajectory = time_joint_path(robot, joint_path)
+        trajectory = time_joint_path(robot, joint_path, part_mesh=mesh)
         progress(1.0)
     with stage("collision", clock, show_progress) as progress:
         collisions = check_collisions(robot, trajectory.time_s, trajectory.q, part_mesh=mesh,

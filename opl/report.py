@@ -143,6 +143,11 @@ def build_report(result) -> dict:
             for s in traj.shortfalls
         ],
         "collisions": _collision_section(result.collisions),
+        "gun_off_moves": {
+            "count": len(traj.moves),
+            "replanned": [m.message for m in traj.moves if m.route != "planned"],
+            "in_contact": [m.message for m in traj.moves if m.contact_samples],
+        },
         "samples": {"count": int(len(coating.thickness_mm)), "max_edge_mm": _f(result.samples.max_edge_mm)},
     }
     report["timing_s"] = _timing_section(result.clock, traj.duration_s)
