@@ -32,8 +32,8 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from .errors import ConfigError, OplError, PlanningError
 from .part import Part, load_part
-from .raster import (Candidate, PatchRaster, RasterOptions, Stroke, film_figures, fit_speeds, plan_patch,
-                     stroke_influence, surface_tree)
+from .raster import (TILTS_RAD, Candidate, PatchRaster, RasterOptions, Stroke, connections, film_figures,
+                     fit_speeds, plan_patch, stroke_clear, stroke_influence, surface_tree, tilted)
 from .scene import Scene
 from .segmentation import Patch, PatchCountChoice, SegmentationParams, choose_patch_count, segment
 from .spacing import SpacingResult, optimise_spacing
@@ -81,6 +81,7 @@ class Plan:
     timings_s: dict
     skipped: tuple[tuple[int, str], ...] = ()
     speed_fit: "SpeedFit | None" = None
+    reach_fixes: tuple = ()
 
     @property
     def chosen(self) -> tuple[Candidate, ...]:
@@ -125,6 +126,9 @@ class Plan:
             "skipped": [{"patch": i, "reason": why} for i, why in self.skipped],
             "spacing": self.spacing.as_dict(),
             "speed_fit": None if self.speed_fit is None else self.speed_fit.as_dict(),
+            "reach_tilts": [{"patch": f.patch, "stroke": f.stroke,
+                             "tilt_deg": None if f.tilt_rad is None else math.degrees(f.tilt_rad)}
+                            for f in self.reach_fixes],
             "sequence": {
                 "order": self.order.order.tolist(),
                 "reversed": self.order.reversed.tolist(),
@@ -315,6 +319,69 @@ class SpeedFit:
 # -------------------------------------------------------------------------------------------- plan
 
 
+def robot_reach(scene: Scene):
+    """A reach test for strokes from the scene's robot: a callable(stroke) -> bool, true when the
+    robot's IK (opl.robot.kinematics.solve_toolpath) reaches the whole stroke on one branch within the
+    joint limits; None when the scene names no robot."""
+    if scene.robot.urdf is None:
+        return None
+    from .errors import KinematicsError
+    from .pipeline import robot_for  # the robot stages import the planner: import them when used
+    from .robot.kinematics import solve_toolpath
+
+    robot = robot_for(scene)
+
+    def reach(stroke: Stroke) -> bool:
+        seg = Segment("stroke", stroke.positions_mm, stroke.rotations, stroke.speed_mm_s, True, stroke.patch, 0)
+        try:
+            return not solve_toolpath(robot, ToolPath((seg,))).unreachable
+        except KinematicsError:
+            return False
+
+    return reach
+
+
+@dataclass(frozen=True)
+class ReachFix:
+    """A stroke the robot could not reach along the surface normal: patch, stroke index (in the chosen
+    candidate), the tilt used (rad, about the travel axis; None: none worked, the stroke is kept as it
+    was)."""
+
+    patch: int
+    stroke: int
+    tilt_rad: float | None
+
+
+def _reachable_rasters(rasters: tuple[PatchRaster, ...], reach, part: Part, tree, scene: Scene
+                       ) -> tuple[tuple[PatchRaster, ...], tuple[ReachFix, ...]]:
+    """The chosen rasters with every stroke the robot cannot reach tilted about its travel axis (least
+    tilt first, TILTS_RAD) until it is reachable and still clear of the part; the connections between
+    strokes follow. A stroke no tilt makes reachable is kept (the robot stages report it)."""
+    p = scene.planning
+    out, fixes = [], []
+    for r in rasters:
+        best = r.best
+        strokes = list(best.strokes)
+        changed = False
+        for i, s in enumerate(strokes):
+            if reach(s):
+                continue
+            fix = None
+            for tilt in TILTS_RAD[1:]:
+                cand = tilted(s, tilt, scene.standoff_mm)
+                if stroke_clear(part, tree, cand, scene.standoff_mm, p.min_nozzle_z_mm) and reach(cand):
+                    strokes[i], fix, changed = cand, tilt, True
+                    break
+            fixes.append(ReachFix(r.patch.index, i, fix))
+        if changed:
+            conns = connections(strokes, best.pattern, best.plane.normal, p.approach_mm)
+            cands = list(r.candidates)
+            cands[r.chosen] = replace(best, strokes=tuple(strokes), connections=tuple(conns))
+            r = replace(r, candidates=tuple(cands))
+        out.append(r)
+    return tuple(out), tuple(fixes)
+
+
 def _fit_stroke_speeds(part: Part, rasters: tuple[PatchRaster, ...], scene: Scene
                        ) -> tuple[tuple[PatchRaster, ...], SpeedFit]:
     """The chosen rasters with each stroke's speed fitted to the film target over every painted face."""
@@ -377,6 +444,11 @@ def plan(scene: Scene, part: Part | None = None, *, transition_cost=None) -> Pla
         if not rasters:
             raise PlanningError(f"{scene.source}: no patch can be sprayed: {skipped[0][1]}")
         rasters = tuple(rasters)
+    reach_fixes: tuple[ReachFix, ...] = ()
+    reach = robot_reach(scene) if p.reach_tilt else None
+    if reach is not None:
+        with _stage("reach", timings):
+            rasters, reach_fixes = _reachable_rasters(rasters, reach, part, tree, scene)
     speed_fit = None
     if p.speed_fit:
         with _stage("speeds", timings):
@@ -401,4 +473,4 @@ def plan(scene: Scene, part: Part | None = None, *, transition_cost=None) -> Pla
         clearance = Clearance(tree, tree_pts, p.approach_mm, p.min_nozzle_z_mm)
         toolpath = build_toolpath(by_patch, order, p.home_mm, p.approach_mm, meta, clearance)
     return Plan(scene, part, patches, count, labels, spacing, rasters, order, toolpath, timings, tuple(skipped),
-                speed_fit)
+                speed_fit, reach_fixes)

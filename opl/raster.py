@@ -104,6 +104,8 @@ SLOWEST = 0.5
 FASTEST = 3.0
 #: The film prediction that ranks candidate rasters samples the strokes every QUALITY_STEP_MM.
 QUALITY_STEP_MM = 8.0
+#: ... on at most about this many of the patch's faces (every k-th face of a larger patch).
+QUALITY_MAX_FACES = 2000
 CLOSED_STEP = 0.1
 #: A patch whose face normals reach farther than this from its best-fit normal (a sheet that turns round
 #: a rolled edge) is projected onto the plane that bisects its normals instead (`minimax_normal`), so no
@@ -850,11 +852,9 @@ def stroke_influence(gun: GunModel, strokes: list[Stroke], points_mm: np.ndarray
     pts = np.asarray(points_mm, dtype=float)
     nrm = np.asarray(normals, dtype=float)
     out = np.zeros((len(pts), len(strokes)))
-    reach = gun.standoff_mm + 2.0 * max(gun.half_width_mm, gun.half_length_mm)
     for j, s in enumerate(strokes):
         pos, rot, ds = _resample(s, step_mm)
-        lo, hi = pos.min(axis=0) - reach, pos.max(axis=0) + reach
-        near = np.flatnonzero(((pts >= lo) & (pts <= hi)).all(axis=1))
+        near = _in_cone(gun, pos, rot, pts, step_mm)
         if len(near) == 0:
             continue
         every = max(1, int(round(occlusion_step_mm / step_mm)))
@@ -866,6 +866,23 @@ def stroke_influence(gun: GunModel, strokes: list[Stroke], points_mm: np.ndarray
             film += rate.sum(axis=0) * ds
         out[near, j] = film
     return out
+
+
+def _in_cone(gun: GunModel, pos: np.ndarray, rot: np.ndarray, pts: np.ndarray, step_mm: float) -> np.ndarray:
+    """Indices of the points that may lie in the spray cone of some pose of a stroke (a superset: the cone
+    of every ~50 mm of the stroke, widened by the motion between those poses and 10 %). The cone has no
+    far end: paint that passes a narrow face lands on whatever lies behind it."""
+    every = max(1, int(50.0 // step_mm))
+    keys = np.arange(0, len(pos), every)
+    slope = 1.1 * max(gun.half_width_mm, gun.half_length_mm) / gun.standoff_mm
+    pad = every * step_mm
+    near = np.zeros(len(pts), dtype=bool)
+    for k in keys:
+        ray = pts - pos[k]
+        h = ray @ rot[k][:, 2]
+        lat = np.linalg.norm(ray - h[:, None] * rot[k][:, 2][None, :], axis=1)
+        near |= (h > 0) & (lat <= slope * h + pad)
+    return np.flatnonzero(near)
 
 
 def _visible(mesh, apex: np.ndarray, pts: np.ndarray, nrm: np.ndarray, wet: np.ndarray, every: int) -> np.ndarray:
@@ -958,14 +975,40 @@ def order_strokes(strokes: list[Stroke], pattern: str, plane_normal: np.ndarray,
         if pattern == "zigzag" and i % 2 == 1:
             pieces = [p.reversed() for p in pieces[::-1]]
         ordered.extend(pieces)
+    return ordered, connections(ordered, pattern, plane_normal, lift_mm)
+
+
+def connections(ordered: list[Stroke], pattern: str, plane_normal: np.ndarray, lift_mm: float) -> list[np.ndarray]:
+    """The gun-off moves between consecutive strokes in spray order: straight in the gun plane, or over
+    a lifted midpoint between lines of a one-way raster."""
     conns = []
     for a, b in zip(ordered[:-1], ordered[1:]):
-        same_line = a.line == b.line
-        if pattern == "one-way" and not same_line:
+        if pattern == "one-way" and a.line != b.line:
             conns.append(_lifted(a.end_mm, b.start_mm, plane_normal, lift_mm))
         else:
             conns.append(np.vstack([a.end_mm, b.start_mm]))
-    return ordered, conns
+    return conns
+
+
+def tilted(stroke: Stroke, tilt_rad: float, standoff_mm: float) -> Stroke:
+    """The stroke with its spray axis tilted by tilt_rad about the travel axis, aimed at the same surface
+    points (the nozzle moves round them at the standoff)."""
+    r = stroke.rotations
+    c, s_ = math.cos(tilt_rad), math.sin(tilt_rad)
+    z = c * r[:, :, 2] + s_ * r[:, :, 0]
+    x = np.cross(r[:, :, 1], z)
+    rot = np.stack([x, r[:, :, 1], z], axis=2)
+    return replace(stroke, positions_mm=stroke.surface_mm - standoff_mm * z, rotations=rot)
+
+
+def stroke_clear(part: Part, tree: cKDTree, stroke: Stroke, standoff_mm: float, min_z_mm: float = -math.inf) -> bool:
+    """Whether every sample of the stroke keeps the nozzle and gun head clear of the part (`_blocked`,
+    `_clear`, with the aim points taken as on the surface)."""
+    z = stroke.rotations[:, :, 2]
+    geom = _PatchGeometry(None, part.mesh, None, None, None, tree, min_z_mm)
+    on = np.ones(len(z), dtype=bool)
+    return bool((~_blocked(part.mesh, stroke.positions_mm, z, standoff_mm, on)
+                 & _clear(geom, stroke.positions_mm, z)).all())
 
 
 # -------------------------------------------------------------------------------------------- public
@@ -1106,8 +1149,9 @@ def plan_patch(part: Part, patch: Patch, labels: np.ndarray, gun: GunModel, spac
 
 def film_quality(part: Part, patch: Patch, strokes, gun: GunModel, target_mm: float, tolerance: float) -> float:
     """The predicted area fraction of the patch's faces within target +- tolerance after the strokes are
-    flown at fitted speeds (`stroke_influence` with the part's occlusion on a coarser step, `fit_speeds`)."""
-    faces = patch.faces
+    flown at fitted speeds (`stroke_influence` with the part's occlusion on a coarser step, `fit_speeds`;
+    every k-th face of a patch of more than QUALITY_MAX_FACES)."""
+    faces = patch.faces[:: max(1, int(math.ceil(len(patch.faces) / QUALITY_MAX_FACES)))]
     infl = stroke_influence(gun, list(strokes), part.face_centers_mm[faces], part.face_normals[faces], part.mesh,
                             step_mm=QUALITY_STEP_MM, occlusion_step_mm=4 * QUALITY_STEP_MM)
     v0 = np.array([s.speed_mm_s for s in strokes])

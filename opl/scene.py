@@ -143,6 +143,7 @@ class PlanningSpec:
     speed_fit: bool = True
     preferred_stroke_axis: tuple[float, float, float] | None = None
     min_nozzle_z_mm: float = -math.inf
+    reach_tilt: bool = True
 
 
 @dataclass(frozen=True)
@@ -474,6 +475,7 @@ def _parse_planning(t: _Table) -> PlanningSpec:
         speed_fit=t.boolean("speed_fit", d.speed_fit),
         preferred_stroke_axis=t.vector("preferred_stroke_axis", None),
         min_nozzle_z_mm=t.finite("min_nozzle_z_mm", d.min_nozzle_z_mm),
+        reach_tilt=t.boolean("reach_tilt", d.reach_tilt),
     )
     t.close()
     return _check_planning_values(spec, t.source)

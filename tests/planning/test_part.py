@@ -55,10 +55,10 @@ def test_chair_groups_and_what_the_robot_sees():
     assert {"cushion", "backrest", "leg_front_left", "leg_front_right"} <= painted_groups
     # the backrest's front below the cushion top is hidden inside the cushion: not painted
     back = part.face_group == part.group_names.index("backrest")
-    hidden = back & (n[:, 0] < -0.9) & (part.face_centers_mm[:, 2] < 780)
+    hidden = back & (n[:, 0] < -0.9) & (part.face_centers_mm[:, 2] < 530)
     assert hidden.any() and not m[hidden].any()
-    lo, hi = part.mesh.bounds
-    assert 900 <= lo[0] and hi[0] <= 1400 and 300 <= lo[2] and hi[2] <= 1300
+    lo, hi = part.mesh.bounds  # on a 60 mm grate, within the robot's comfortable reach
+    assert 650 <= lo[0] and hi[0] <= 1200 and lo[2] == pytest.approx(60.0) and hi[2] <= 1000
 
 
 def test_placement_order_units_scale_rotate_translate():

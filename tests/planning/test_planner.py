@@ -108,7 +108,8 @@ def test_fixed_k_and_summary():
         g = [c["g"] for c in row["candidates"]]
         assert row["chosen"]["g"] == pytest.approx(max(c["g"] for c in row["candidates"] if c["chosen"]))
         assert len(g) >= 24
-    assert set(pl.timings_s) == {"part", "segmentation", "spacing", "rasters", "speeds", "sequence", "toolpath"}
+    assert set(pl.timings_s) == {"part", "segmentation", "spacing", "rasters", "reach", "speeds", "sequence",
+                                 "toolpath"}
 
 
 def test_stage_errors_name_the_stage():
@@ -129,7 +130,7 @@ def test_a_patch_the_nozzle_cannot_reach_is_skipped_and_reported():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name, patches, max_s", [("panel", (1, 1), 15), ("seat", (2, 6), 20), ("chair", (5, 10), 25)])
+@pytest.mark.parametrize("name, patches, max_s", [("panel", (1, 1), 15), ("seat", (1, 1), 20), ("chair", (6, 6), 25)])
 def test_shipped_scenes(name, patches, max_s):
     pl = plan(load_scene(SCENES / f"{name}.toml"))
     assert patches[0] <= len(pl.patches) <= patches[1]
