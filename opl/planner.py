@@ -32,14 +32,18 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from .errors import ConfigError, OplError, PlanningError
 from .part import Part, load_part
-from .raster import (TILTS_RAD, Candidate, PatchRaster, RasterOptions, Stroke, connections, film_figures,
-                     fit_speeds, plan_patch, stroke_clear, stroke_influence, surface_tree, tilted)
+from .raster import (TILTS_RAD, Candidate, PatchRaster, RasterOptions, Stroke, connections, corner_stroke,
+                     film_figures, fit_speeds, plan_patch, stroke_clear, stroke_influence, surface_tree, tilted)
 from .scene import Scene
 from .segmentation import Patch, PatchCountChoice, SegmentationParams, choose_patch_count, segment
 from .spacing import SpacingResult, optimise_spacing
 from .toolpath import Segment, ToolPath
 
 
+#: A corner stroke whose aim points lie (median) within this of another's is the same corner.
+CORNER_DUPLICATE_MM = 40.0
+#: A tilt of a strip's stroke is kept when the predicted film gains more than this area fraction.
+TILT_GAIN = 0.002
 #: Gun-off moves: legs are checked every DETOUR_SAMPLE_MM, with up to DETOUR_DEPTH levels of detours.
 DETOUR_SAMPLE_MM = 20.0
 DETOUR_DEPTH = 4
@@ -299,21 +303,24 @@ def build_toolpath(rasters: dict[int, PatchRaster], order: PatchOrder, home_mm, 
 
 @dataclass(frozen=True)
 class SpeedFit:
-    """Per-stroke speeds fitted to the film target over the painted faces (module docstring, step 5).
+    """Per-stroke speeds fitted to the film target over the painted faces (module docstring).
 
-    speeds_mm_s: {(patch, stroke index in the chosen candidate): speed}; before / after: the predicted
-    film's figures over the painted faces (`film_figures`), with the raster speed and with the fitted
-    speeds; predicted_mm: (m,) film at the painted faces with the fitted speeds."""
+    speeds_mm_s: {(patch, stroke index in the chosen candidate, after drops): speed}; before / after:
+    the predicted film's figures over the painted faces (`film_figures`), with the raster speed and with
+    the fitted speeds; predicted_mm: (m,) film at the painted faces (Part.painted_faces order) with the
+    fitted speeds; dropped: (patch, stroke index before drops) of the strokes left out."""
 
     speeds_mm_s: dict
     before: dict
     after: dict
     predicted_mm: np.ndarray = field(repr=False)
+    dropped: tuple[tuple[int, int], ...] = ()
 
     def as_dict(self) -> dict:
         v = np.array(list(self.speeds_mm_s.values()), dtype=float)
         return {"strokes": int(len(v)), "min_mm_s": float(v.min()) if len(v) else None,
-                "max_mm_s": float(v.max()) if len(v) else None, "before": self.before, "after": self.after}
+                "max_mm_s": float(v.max()) if len(v) else None, "before": self.before, "after": self.after,
+                "dropped": [{"patch": p, "stroke": i} for p, i in self.dropped]}
 
 
 # -------------------------------------------------------------------------------------------- plan
@@ -382,9 +389,90 @@ def _reachable_rasters(rasters: tuple[PatchRaster, ...], reach, part: Part, tree
     return tuple(out), tuple(fixes)
 
 
-def _fit_stroke_speeds(part: Part, rasters: tuple[PatchRaster, ...], scene: Scene
+def _with_corner_strokes(rasters: tuple[PatchRaster, ...], part: Part, tree, scene: Scene, v_mm_s: float
+                         ) -> tuple[PatchRaster, ...]:
+    """The chosen rasters with a stroke along each concave corner (opl.raster.corner_stroke) added to
+    the patch it bounds, at the start or the end of its strokes (whichever is nearer), flown toward the
+    neighbouring stroke's end. A corner two patches share gets one stroke (the larger patch's)."""
+    p = scene.planning
+    by_area = sorted(range(len(rasters)), key=lambda i: -rasters[i].patch.area_mm2)
+    out = list(rasters)
+    taken: list[np.ndarray] = []
+    for i in by_area:
+        r = rasters[i]
+        best = r.best
+        line = max(s.line for s in best.strokes) + 1
+        c = corner_stroke(part, r.patch, scene.gun, v_mm_s, p.step_mm, line, tree, p.min_nozzle_z_mm)
+        if c is None:
+            continue
+        if any(np.median(cKDTree(t).query(c.surface_mm)[0]) < CORNER_DUPLICATE_MM for t in taken):
+            continue
+        taken.append(c.surface_mm)
+        strokes = list(best.strokes)
+        first, last = strokes[0].start_mm, strokes[-1].end_mm
+        d_first = min(np.linalg.norm(c.start_mm - first), np.linalg.norm(c.end_mm - first))
+        d_last = min(np.linalg.norm(c.start_mm - last), np.linalg.norm(c.end_mm - last))
+        if d_last <= d_first:
+            c = c if np.linalg.norm(c.start_mm - last) <= np.linalg.norm(c.end_mm - last) else c.reversed()
+            strokes.append(c)
+        else:
+            c = c if np.linalg.norm(c.end_mm - first) <= np.linalg.norm(c.start_mm - first) else c.reversed()
+            strokes.insert(0, c)
+        conns = connections(strokes, best.pattern, best.plane.normal, p.approach_mm)
+        cands = list(r.candidates)
+        cands[r.chosen] = replace(best, strokes=tuple(strokes), connections=tuple(conns))
+        out[i] = replace(r, candidates=tuple(cands))
+    return tuple(out)
+
+
+def _refine_tilts(strokes: list[Stroke], infl: np.ndarray, rasters, part: Part, tree, reach, scene: Scene,
+                  area: np.ndarray) -> tuple[list[Stroke], np.ndarray]:
+    """`_fit_stroke_speeds`' tilt search: the strokes and their influence columns after it."""
+    p = scene.planning
+    target, tol = scene.coating.target_mm, scene.coating.tolerance
+    faces = part.painted_faces
+    pts, nrm = part.face_centers_mm[faces], part.face_normals[faces]
+    v0 = np.array([s.speed_mm_s for s in strokes])
+    single = {r.patch.index for r in rasters if len(r.best.strokes) == 1}
+    outer = {(r.patch.index, ln) for r in rasters for ln in
+             (min(s.line for s in r.best.strokes if s.kind == "raster"),
+              max(s.line for s in r.best.strokes if s.kind == "raster"))}
+    strokes, infl = list(strokes), infl.copy()
+
+    def score(m):
+        v = fit_speeds(m, area, target, v0, tol, v_max_mm_s=p.v_max_mm_s, thorough=False)
+        return film_figures(m @ (1.0 / v), area, target, tol)["within_tolerance_area_fraction"]
+
+    current = score(infl)
+    for j, s in enumerate(strokes):
+        if not (s.kind == "corner" or s.patch in single or (s.patch, s.line) in outer):
+            continue
+        best = None
+        for tilt in TILTS_RAD[1:]:
+            cand = tilted(s, tilt, scene.standoff_mm)
+            if not stroke_clear(part, tree, cand, scene.standoff_mm, p.min_nozzle_z_mm):
+                continue
+            if reach is not None and not reach(cand):
+                continue
+            col = stroke_influence(scene.gun, [cand], pts, nrm, part.mesh)[:, 0]
+            m = infl.copy()
+            m[:, j] = col
+            got = score(m)
+            if got > current + TILT_GAIN and (best is None or got > best[0]):
+                best = (got, cand, col)
+        if best is not None:
+            current, strokes[j], infl[:, j] = best[0], best[1], best[2]
+    return strokes, infl
+
+
+def _fit_stroke_speeds(part: Part, rasters: tuple[PatchRaster, ...], scene: Scene, tree=None, reach=None
                        ) -> tuple[tuple[PatchRaster, ...], SpeedFit]:
-    """The chosen rasters with each stroke's speed fitted to the film target over every painted face."""
+    """The chosen rasters with each stroke's speed fitted to the film target over every painted face
+    (opl.raster.fit_speeds, strokes that do more harm than good dropped). Before that, the strokes that
+    paint a strip on their own (the one stroke of a patch, corner strokes) try the tilts of TILTS_RAD
+    about their travel axis, one stroke after the other, each keeping the tilt (clear of the part,
+    reachable where `reach` is given) with the best predicted film after a quick speed fit (gain over
+    TILT_GAIN): where to aim a narrow strip's overspray is a film question, not a geometric one."""
     p = scene.planning
     strokes = [s for r in rasters for s in r.best.strokes]
     faces = part.painted_faces
@@ -392,22 +480,31 @@ def _fit_stroke_speeds(part: Part, rasters: tuple[PatchRaster, ...], scene: Scen
     infl = stroke_influence(scene.gun, strokes, pts, nrm, part.mesh)
     v0 = np.array([s.speed_mm_s for s in strokes])
     target, tol = scene.coating.target_mm, scene.coating.tolerance
-    v = fit_speeds(infl, area, target, v0, tol, v_max_mm_s=p.v_max_mm_s)
+    if tree is not None:
+        strokes, infl = _refine_tilts(strokes, infl, rasters, part, tree, reach, scene, area)
+    v = fit_speeds(infl, area, target, v0, tol, v_max_mm_s=p.v_max_mm_s, drop=True)
     before = film_figures(infl @ (1.0 / v0), area, target, tol)
-    film = infl @ (1.0 / v)
+    film = infl @ np.where(np.isfinite(v), 1.0 / v, 0.0)
     after = film_figures(film, area, target, tol)
-    out, speeds, k = [], {}, 0
+    out, speeds, dropped, k = [], {}, [], 0
     for r in rasters:
         best = r.best
         new = []
-        for i, s in enumerate(best.strokes):
-            new.append(replace(s, speed_mm_s=float(v[k])))
-            speeds[(r.patch.index, i)] = float(v[k])
+        for i in range(len(best.strokes)):
+            s = strokes[k]
+            if np.isfinite(v[k]):
+                new.append(replace(s, speed_mm_s=float(v[k])))
+                speeds[(r.patch.index, len(new) - 1)] = float(v[k])
+            else:
+                dropped.append((r.patch.index, i))
             k += 1
+        if not new:  # every stroke of the patch dropped: its neighbours' overspray paints it
+            continue
+        conns = connections(new, best.pattern, best.plane.normal, p.approach_mm)
         cands = list(r.candidates)
-        cands[r.chosen] = replace(best, strokes=tuple(new))
+        cands[r.chosen] = replace(best, strokes=tuple(new), connections=tuple(conns))
         out.append(replace(r, candidates=tuple(cands)))
-    return tuple(out), SpeedFit(speeds, before, after, film)
+    return tuple(out), SpeedFit(speeds, before, after, film, tuple(dropped))
 
 
 def plan(scene: Scene, part: Part | None = None, *, transition_cost=None) -> Plan:
@@ -444,6 +541,9 @@ def plan(scene: Scene, part: Part | None = None, *, transition_cost=None) -> Pla
         if not rasters:
             raise PlanningError(f"{scene.source}: no patch can be sprayed: {skipped[0][1]}")
         rasters = tuple(rasters)
+    if p.corner_strokes:
+        with _stage("corners", timings):
+            rasters = _with_corner_strokes(rasters, part, tree, scene, spacing.v_mm_s)
     reach_fixes: tuple[ReachFix, ...] = ()
     reach = robot_reach(scene) if p.reach_tilt else None
     if reach is not None:
@@ -452,7 +552,7 @@ def plan(scene: Scene, part: Part | None = None, *, transition_cost=None) -> Pla
     speed_fit = None
     if p.speed_fit:
         with _stage("speeds", timings):
-            rasters, speed_fit = _fit_stroke_speeds(part, rasters, scene)
+            rasters, speed_fit = _fit_stroke_speeds(part, rasters, scene, tree, reach)
     with _stage("sequence", timings):
         endpoints = np.stack([np.stack([r.best.start_mm, r.best.end_mm]) for r in rasters])
         local = _sequence(endpoints, scene, transition_cost)

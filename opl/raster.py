@@ -99,9 +99,17 @@ COVER_RADIUS = 0.6
 #: A side is closed (a concave corner) when its outermost raster line keeps under this fraction of its
 #: length after the blocked nozzle samples are cut; the closed-side search moves the line in by CLOSED_STEP w.
 CLOSED_KEPT_FRACTION = 0.5
+#: Concave corners: an edge is one when a ray CORNER_LIFT_MM off the face, across the edge, meets a wall
+#: within CORNER_GAP_MM (`concave_edges`).
+CORNER_LIFT_MM = 5.0
+CORNER_GAP_MM = 40.0
 #: Fitted stroke speeds stay within these factors of the raster's speed.
 SLOWEST = 0.5
-FASTEST = 3.0
+FASTEST = 6.0
+#: Half-widths of the saturating loss of `fit_speeds`, in tolerances, run in turn.
+FIT_SCHEDULE = (2.0, 1.0, 0.5, 0.25)
+#: `fit_speeds(drop=True)` drops a stroke when that gains more than this area fraction within tolerance.
+DROP_GAIN = 0.002
 #: The film prediction that ranks candidate rasters samples the strokes every QUALITY_STEP_MM.
 QUALITY_STEP_MM = 8.0
 #: ... on at most about this many of the patch's faces (every k-th face of a larger patch).
@@ -189,7 +197,8 @@ class PlaneFrame:
 class Stroke:
     """One spray pass. positions_mm (n, 3) nozzle; rotations (n, 3, 3) columns x (footprint long axis,
     across), y (travel), z (spray); surface_mm (n, 3) the aimed surface points; speed_mm_s; patch; line:
-    the raster line it lies on (0 = the first line across)."""
+    the raster line it lies on (0 = the first line across); kind: "raster", or "corner" for a stroke along a
+    concave corner (`corner_stroke`)."""
 
     positions_mm: np.ndarray
     rotations: np.ndarray
@@ -197,6 +206,7 @@ class Stroke:
     speed_mm_s: float
     patch: int
     line: int
+    kind: str = "raster"
 
     @property
     def length_mm(self) -> float:
@@ -222,7 +232,7 @@ class Stroke:
         r[:, :, 0] *= -1.0
         r[:, :, 1] *= -1.0
         return Stroke(self.positions_mm[::-1].copy(), r, self.surface_mm[::-1].copy(), self.speed_mm_s,
-                      self.patch, self.line)
+                      self.patch, self.line, self.kind)
 
 
 @dataclass(frozen=True)
@@ -908,15 +918,58 @@ def _visible(mesh, apex: np.ndarray, pts: np.ndarray, nrm: np.ndarray, wet: np.n
 
 def fit_speeds(influence: np.ndarray, areas_mm2: np.ndarray, target_mm: float, speeds_mm_s: np.ndarray,
                tolerance: float = 0.05, slowest: float = SLOWEST, fastest: float = FASTEST,
-               v_max_mm_s: float = math.inf) -> np.ndarray:
+               v_max_mm_s: float = math.inf, drop: bool = False, thorough: bool = True) -> np.ndarray:
+    """Stroke speeds (k,) that put as much of the area as they can within target +- tolerance (`_fit`);
+    with drop, also strokes left out (speed inf): greedily, the stroke whose dropping (and a quick refit
+    of the others) gains most, while that gains more than DROP_GAIN of the area (a strip its
+    neighbours' overspray already paints, or a stroke whose own overspray costs more than it paints)."""
+    v = _fit(influence, areas_mm2, target_mm, speeds_mm_s, tolerance, slowest, fastest, v_max_mm_s, thorough)
+    if not drop:
+        return v
+    v0 = np.asarray(speeds_mm_s, dtype=float)
+    area = np.asarray(areas_mm2, dtype=float)
+    rel = influence / target_mm
+
+    def within(vv):
+        u = np.where(np.isfinite(vv), 1.0 / vv, 0.0)
+        return float(area[np.abs(rel @ u - 1.0) <= tolerance].sum() / area.sum())
+
+    best, best_in = v, within(v)
+    while True:
+        on = np.flatnonzero(np.isfinite(best))
+        cap = np.minimum(fastest * v0, v_max_mm_s)
+        trial = list(on)
+        if len(on) <= 1:
+            return best
+        tries = []
+        for j in trial:
+            keep = on[on != j]
+            vv = np.full(len(v0), np.inf)
+            vv[keep] = _fit(influence[:, keep], areas_mm2, target_mm, v0[keep], tolerance, slowest, fastest,
+                            v_max_mm_s, False)
+            tries.append((within(vv), j))
+        got, j = max(tries, key=lambda t: t[0])
+        if got <= best_in + DROP_GAIN:
+            return best
+        keep = on[on != j]
+        vv = np.full(len(v0), np.inf)
+        vv[keep] = _fit(influence[:, keep], areas_mm2, target_mm, v0[keep], tolerance, slowest, fastest, v_max_mm_s,
+                        True)
+        best, best_in = vv, max(got, within(vv))
+
+
+def _fit(influence: np.ndarray, areas_mm2: np.ndarray, target_mm: float, speeds_mm_s: np.ndarray,
+         tolerance: float, slowest: float, fastest: float, v_max_mm_s: float, thorough: bool = True) -> np.ndarray:
     """Stroke speeds (k,) that put as much of the area as they can within target +- tolerance.
 
-    The film is linear in u = 1 / v: film = influence (m, k) @ u (influence at 1 mm/s). Two starts: the
-    raster's speeds and the bounded least-squares fit of sum a (film / target - 1)^2; from each, L-BFGS-B
-    on a saturating loss sum a (1 - exp(-(max(0, |e| - tolerance / 2) / (tolerance / 2))^2)), e = film /
-    target - 1, which counts a point far outside the band no more than one just outside (it is lost either
+    The film is linear in u = 1 / v: film = influence (m, k) @ u (influence at 1 mm/s). Starts: the
+    raster's speeds, the bounded least-squares fit of sum a (film / target - 1)^2, and that fit with
+    each stroke in turn at its fastest (unless not thorough); from each, L-BFGS-B on a saturating loss
+    sum a (1 - exp(-(max(0, |e| - h) / h)^2)), e = film / target - 1, h a half-width, which counts a point far outside the band no more than one just outside (it is lost either
     way), so a few overlaps at borders do not drag the rest of the film off target. The speeds with the
-    largest area fraction within the band win (the raster's speeds if nothing beats them). Each speed
+    largest area fraction within the band win (the raster's speeds if nothing beats them). The loss's
+    half-width h starts wide and narrows (FIT_SCHEDULE x tolerance, each run from the last), which steers
+    clear of the poor local optima a narrow band alone falls into. Each speed
     stays within [slowest, fastest] x its raster speed and at or under v_max_mm_s."""
     v0 = np.asarray(speeds_mm_s, dtype=float)
     area = np.asarray(areas_mm2, dtype=float)
@@ -932,12 +985,10 @@ def fit_speeds(influence: np.ndarray, areas_mm2: np.ndarray, target_mm: float, s
     w = np.sqrt(area)
     ls = u0.copy()
     ls[used] = lsq_linear(rel[:, used] * w[:, None], w, bounds=(lo[used], hi[used]), method="bvls").x
-    half = 0.5 * tolerance
-
     def within(u):
         return float(area[np.abs(rel @ u - 1.0) <= tolerance].sum())
 
-    def loss(u):
+    def loss(u, half):
         e = rel @ u - 1.0
         excess = np.maximum(np.abs(e) - half, 0.0) / half
         g = np.exp(-excess**2)
@@ -946,13 +997,118 @@ def fit_speeds(influence: np.ndarray, areas_mm2: np.ndarray, target_mm: float, s
         return f, rel.T @ de
 
     best, best_in = u0, within(u0)
-    for start in (np.clip(u0, lo, hi), ls):
-        for u in (start, minimize(loss, start, jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi)),
-                                  options={"maxiter": 200}).x):
+    bounds = list(zip(lo, hi))
+    starts = [np.clip(u0, lo, hi), ls]
+    for j in np.flatnonzero(used) if thorough else ():  # each stroke nearly off: another basin to start from
+        off = ls.copy()
+        off[j] = lo[j]
+        starts.append(off)
+    for start in starts:
+        u = start
+        if within(u) > best_in + 1e-12:
+            best, best_in = u, within(u)
+        for factor in FIT_SCHEDULE:  # wide band first, then narrower: fewer poor local optima
+            u = minimize(loss, u, args=(factor * tolerance,), jac=True, method="L-BFGS-B", bounds=bounds,
+                         options={"maxiter": 200}).x
             got = within(u)
             if got > best_in + 1e-12:
                 best, best_in = u, got
     return 1.0 / best
+
+
+# ------------------------------------------------------------------------------------------ corners
+
+
+def concave_edges(part: Part, patch: Patch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The patch's boundary edges that end at a wall: concave corners (module docstring, step 8).
+
+    For every boundary edge of the patch (an edge of one of its faces that no other of its faces shares)
+    a ray starts CORNER_LIFT_MM off the face and as far inside the edge and runs outward across the edge
+    in the face's plane; the edge is concave when the ray meets, within CORNER_GAP_MM, a face of the part turned back
+    toward the patch (normal . outward < -0.5). Returns midpoints (k, 3), the patch face normals (k, 3)
+    and the wall normals (k, 3) there."""
+    mesh = part.mesh
+    faces = np.asarray(mesh.faces)[patch.faces]
+    verts = np.asarray(mesh.vertices)
+    e = np.stack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=1).reshape(-1, 2)  # (3f, 2)
+    opp = faces[:, [2, 0, 1]].reshape(-1)
+    key = np.sort(e, axis=1)
+    _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    edge = cnt[inv.ravel()] == 1
+    if not edge.any():
+        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3))
+    fi = np.repeat(np.arange(len(faces)), 3)[edge]
+    a, b, c = verts[e[edge, 0]], verts[e[edge, 1]], verts[opp[edge]]
+    n = part.face_normals[patch.faces][fi]
+    mid = 0.5 * (a + b)
+    t = (b - a) / np.linalg.norm(b - a, axis=1, keepdims=True)
+    out = mid - c
+    out -= np.einsum("ij,ij->i", out, t)[:, None] * t
+    out -= np.einsum("ij,ij->i", out, n)[:, None] * n
+    out /= np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-12)
+    origin = mid + CORNER_LIFT_MM * (n - out)  # from just inside the edge: a wall may stand on it
+    hit, ri, ti = mesh.ray.intersects_location(origin, out, multiple_hits=False)
+    keep = np.zeros(len(mid), dtype=bool)
+    wall = np.zeros((len(mid), 3))
+    if len(ri):
+        wn = np.asarray(mesh.face_normals)[ti]
+        near = np.linalg.norm(hit - origin[ri], axis=1) <= CORNER_GAP_MM + CORNER_LIFT_MM
+        ok = near & (np.einsum("ij,ij->i", wn, out[ri]) < -0.5)
+        keep[ri[ok]] = True
+        wall[ri[ok]] = wn[ok]
+    return mid[keep], n[keep], wall[keep]
+
+
+def corner_stroke(part: Part, patch: Patch, gun: GunModel, speed_mm_s: float, step_mm: float, line: int,
+                  tree: cKDTree | None = None, min_z_mm: float = -math.inf) -> Stroke | None:
+    """One stroke along the patch's concave corner with the gun on the corner's bisector (module
+    docstring, step 8), or None where the patch has no corner at least 2 b long.
+
+    The corner's edges are ordered along their principal axis; the aim points follow them every step_mm
+    (nearest corner edge midpoint, smoothed over the footprint's half-length) and run on past both ends
+    by b; the spray axis is minus the bisector of the face and wall normals there, the nozzle at the
+    standoff along it. Samples where the nozzle or head would not be clear are cut; None if nothing of
+    at least 2 b is left."""
+    mid, n, wall = concave_edges(part, patch)
+    b = gun.half_length_mm
+    if len(mid) < 2:
+        return None
+    c0 = mid.mean(axis=0)
+    _, _, vt = np.linalg.svd(mid - c0, full_matrices=False)
+    d = vt[0]
+    u = (mid - c0) @ d
+    if u.max() - u.min() < 2.0 * b:
+        return None
+    order = np.argsort(u)
+    u, mid, n, wall = u[order], mid[order], n[order], wall[order]
+    us = np.arange(u.min() - b, u.max() + b + 1e-9, step_mm)
+    w = np.exp(-0.5 * ((us[:, None] - u[None, :]) / b) ** 2)
+    w /= w.sum(axis=1, keepdims=True)
+    lateral = mid - c0 - u[:, None] * d[None, :]
+    surf = c0 + us[:, None] * d[None, :] + w @ lateral  # beyond the ends: the line carries on straight
+    bis = w @ (n + wall)
+    bis /= np.linalg.norm(bis, axis=1, keepdims=True)
+    z = -bis
+    y = d[None, :] - np.einsum("ij,j->i", z, d)[:, None] * z
+    y /= np.linalg.norm(y, axis=1, keepdims=True)
+    x = np.cross(y, z)
+    rot = np.stack([x, y, z], axis=2)
+    pos = surf - gun.standoff_mm * z
+    stroke = Stroke(pos, rot, surf, float(speed_mm_s), patch.index, line, "corner")
+    if tree is None:
+        return stroke
+    geom = _PatchGeometry(None, part.mesh, None, None, None, tree, min_z_mm)
+    ok = ~_blocked(part.mesh, pos, z, gun.standoff_mm) & _clear(geom, pos, z)
+    run = np.cumsum(np.concatenate([[1], np.diff(ok.astype(int)) != 0]))
+    best = None
+    for r_ in np.unique(run[ok]):
+        idx = np.flatnonzero(run == r_)
+        if best is None or len(idx) > len(best):
+            best = idx
+    if best is None or len(best) * step_mm < 2.0 * b:
+        return None
+    a0, a1 = best[0], best[-1] + 1
+    return Stroke(pos[a0:a1], rot[a0:a1], surf[a0:a1], float(speed_mm_s), patch.index, line, "corner")
 
 
 # ----------------------------------------------------------------------------------------- patterns

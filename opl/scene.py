@@ -144,6 +144,7 @@ class PlanningSpec:
     preferred_stroke_axis: tuple[float, float, float] | None = None
     min_nozzle_z_mm: float = -math.inf
     reach_tilt: bool = True
+    corner_strokes: bool = True
 
 
 @dataclass(frozen=True)
@@ -476,6 +477,7 @@ def _parse_planning(t: _Table) -> PlanningSpec:
         preferred_stroke_axis=t.vector("preferred_stroke_axis", None),
         min_nozzle_z_mm=t.finite("min_nozzle_z_mm", d.min_nozzle_z_mm),
         reach_tilt=t.boolean("reach_tilt", d.reach_tilt),
+        corner_strokes=t.boolean("corner_strokes", d.corner_strokes),
     )
     t.close()
     return _check_planning_values(spec, t.source)
