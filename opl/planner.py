@@ -42,6 +42,9 @@ from .toolpath import Segment, ToolPath
 
 #: A corner stroke whose aim points lie (median) within this of another's is the same corner.
 CORNER_DUPLICATE_MM = 40.0
+#: The speed fit predicts the film at up to FIT_MAX_FACES painted faces, strokes sampled every FIT_STEP_MM.
+FIT_MAX_FACES = 3000
+FIT_STEP_MM = 6.0
 #: A tilt of a strip's stroke is kept when the predicted film gains more than this area fraction.
 TILT_GAIN = 0.002
 #: Gun-off moves: legs are checked every DETOUR_SAMPLE_MM, with up to DETOUR_DEPTH levels of detours.
@@ -307,8 +310,7 @@ class SpeedFit:
 
     speeds_mm_s: {(patch, stroke index in the chosen candidate, after drops): speed}; before / after:
     the predicted film's figures over the painted faces (`film_figures`), with the raster speed and with
-    the fitted speeds; predicted_mm: (m,) film at the painted faces (Part.painted_faces order) with the
-    fitted speeds; dropped: (patch, stroke index before drops) of the strokes left out."""
+    the fitted speeds; predicted_mm: (m,) film at the faces `fit_faces(part)` with the fitted speeds; dropped: (patch, stroke index before drops) of the strokes left out."""
 
     speeds_mm_s: dict
     before: dict
@@ -425,12 +427,19 @@ def _with_corner_strokes(rasters: tuple[PatchRaster, ...], part: Part, tree, sce
     return tuple(out)
 
 
+def fit_faces(part: Part) -> np.ndarray:
+    """The painted faces the speed fit predicts the film at: all of them, or every k-th of more than
+    FIT_MAX_FACES (the film is smooth over the footprint's scale, tens of faces across)."""
+    faces = part.painted_faces
+    return faces[:: max(1, int(math.ceil(len(faces) / FIT_MAX_FACES)))]
+
+
 def _refine_tilts(strokes: list[Stroke], infl: np.ndarray, rasters, part: Part, tree, reach, scene: Scene,
                   area: np.ndarray) -> tuple[list[Stroke], np.ndarray]:
     """`_fit_stroke_speeds`' tilt search: the strokes and their influence columns after it."""
     p = scene.planning
     target, tol = scene.coating.target_mm, scene.coating.tolerance
-    faces = part.painted_faces
+    faces = fit_faces(part)
     pts, nrm = part.face_centers_mm[faces], part.face_normals[faces]
     v0 = np.array([s.speed_mm_s for s in strokes])
     single = {r.patch.index for r in rasters if len(r.best.strokes) == 1}
@@ -454,7 +463,7 @@ def _refine_tilts(strokes: list[Stroke], infl: np.ndarray, rasters, part: Part, 
                 continue
             if reach is not None and not reach(cand):
                 continue
-            col = stroke_influence(scene.gun, [cand], pts, nrm, part.mesh)[:, 0]
+            col = stroke_influence(scene.gun, [cand], pts, nrm, part.mesh, step_mm=FIT_STEP_MM)[:, 0]
             m = infl.copy()
             m[:, j] = col
             got = score(m)
@@ -475,9 +484,9 @@ def _fit_stroke_speeds(part: Part, rasters: tuple[PatchRaster, ...], scene: Scen
     TILT_GAIN): where to aim a narrow strip's overspray is a film question, not a geometric one."""
     p = scene.planning
     strokes = [s for r in rasters for s in r.best.strokes]
-    faces = part.painted_faces
+    faces = fit_faces(part)
     pts, nrm, area = part.face_centers_mm[faces], part.face_normals[faces], part.face_areas_mm2[faces]
-    infl = stroke_influence(scene.gun, strokes, pts, nrm, part.mesh)
+    infl = stroke_influence(scene.gun, strokes, pts, nrm, part.mesh, step_mm=FIT_STEP_MM)
     v0 = np.array([s.speed_mm_s for s in strokes])
     target, tol = scene.coating.target_mm, scene.coating.tolerance
     if tree is not None:

@@ -112,8 +112,10 @@ FIT_SCHEDULE = (2.0, 1.0, 0.5, 0.25)
 DROP_GAIN = 0.002
 #: The film prediction that ranks candidate rasters samples the strokes every QUALITY_STEP_MM.
 QUALITY_STEP_MM = 8.0
-#: ... on at most about this many of the patch's faces (every k-th face of a larger patch).
+#: ... on at most about this many of the patch's faces (every k-th face of a larger patch), within this
+#: fraction of the film tolerance (a plan that keeps the film well inside the band is the robust one).
 QUALITY_MAX_FACES = 2000
+QUALITY_MARGIN = 0.8
 CLOSED_STEP = 0.1
 #: A patch whose face normals reach farther than this from its best-fit normal (a sheet that turns round
 #: a rolled edge) is projected onto the plane that bisects its normals instead (`minimax_normal`), so no
@@ -1295,7 +1297,7 @@ def plan_patch(part: Part, patch: Patch, labels: np.ndarray, gun: GunModel, spac
                 film[keys[i]] = film_quality(part, patch, cands[i].strokes, gun, spacing.target_mm, film_tol)
         return np.array([film[keys[i]] for i in idx])
 
-    film_tol = spacing.tolerance if options.film_tolerance is None else options.film_tolerance
+    film_tol = QUALITY_MARGIN * (spacing.tolerance if options.film_tolerance is None else options.film_tolerance)
     chosen = select(scores.g, np.array([c.time_s for c in cands]), options.time_slack,
                     np.array([c.coverage for c in cands]), preferred=preferred,
                     quality=quality if options.film_select else None)
