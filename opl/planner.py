@@ -50,6 +50,7 @@ TILT_GAIN = 0.002
 #: Gun-off moves: legs are checked every DETOUR_SAMPLE_MM, with up to DETOUR_DEPTH levels of detours.
 DETOUR_SAMPLE_MM = 20.0
 DETOUR_DEPTH = 4
+DETOUR_REACH_MM = 2000.0  # the farthest a detour point moves from the leg
 
 
 @dataclass(frozen=True)
@@ -231,22 +232,49 @@ def _oriented(c: Candidate, reverse: bool) -> tuple[list[Stroke], list[np.ndarra
 @dataclass(frozen=True)
 class Clearance:
     """Where gun-off moves may go: at least `distance_mm` from the part's surface (points in `tree`, a
-    cKDTree of (m, 3) mm points sampled on it) and not below `min_z_mm`."""
+    cKDTree of (m, 3) mm points sampled on it, with their outward unit normals) and not below `min_z_mm`
+    (`opl.raster.surface_tree` gives the three)."""
 
     tree: cKDTree
     points_mm: np.ndarray
+    normals: np.ndarray
     distance_mm: float
     min_z_mm: float = -math.inf
 
     def path(self, points: list[np.ndarray], depth: int = DETOUR_DEPTH) -> list[np.ndarray]:
         """The polyline through `points` with detour waypoints inserted where a leg comes closer to the
-        part than distance_mm (or below min_z_mm): the worst sample of the leg is pushed straight away from
-        its nearest surface point to 1.2 x distance_mm (and up to min_z_mm), then both halves are checked
+        part than distance_mm (or below min_z_mm): the worst sample of the leg is moved across the leg
+        until it is 1.2 x distance_mm clear (`_push`; and raised to min_z_mm), then both halves are checked
         again, up to `depth` times. End points are kept as given (they sit at the stroke's standoff)."""
         out = [np.asarray(points[0], dtype=float)]
         for a, b in zip(points[:-1], points[1:]):
             out += self._leg(np.asarray(a, dtype=float), np.asarray(b, dtype=float), depth)[1:]
         return out
+
+    def _push(self, q: np.ndarray, along: np.ndarray, d: float, nearest: int) -> np.ndarray:
+        """q moved across the leg (direction `along`) until it is 1.2 x distance_mm clear of the part:
+        along the nearest surface point's normal without its component along the leg (else up), out of
+        the part first where q is inside it (behind that point's face)."""
+        if d >= self.distance_mm:
+            return q.copy()
+        n = self.normals[nearest]
+        side = n - np.dot(n, along) * along
+        if np.linalg.norm(side) < 0.3:
+            up = np.array([0.0, 0.0, 1.0])
+            side = up - np.dot(up, along) * along
+            if np.linalg.norm(side) < 0.3:
+                side = np.array([1.0, 0.0, 0.0]) - along[0] * along
+        side /= np.linalg.norm(side)
+        inside = float(np.dot(q - self.points_mm[nearest], n)) < 0.0
+        crossed = not inside
+        for k in range(1, int(DETOUR_REACH_MM / DETOUR_SAMPLE_MM) + 1):
+            p = q + k * DETOUR_SAMPLE_MM * side
+            dist, j = self.tree.query(p)
+            if not crossed and np.dot(p - self.points_mm[j], self.normals[j]) > 0.0:
+                crossed = True
+            if crossed and dist >= 1.2 * self.distance_mm:
+                return p
+        return q + DETOUR_REACH_MM * side
 
     def _leg(self, a: np.ndarray, b: np.ndarray, depth: int) -> list[np.ndarray]:
         length = float(np.linalg.norm(b - a))
@@ -262,10 +290,7 @@ class Clearance:
         if bad.max() <= 1e-9:
             return [a, b]
         i = int(np.argmax(bad))
-        away = q[i] - self.points_mm[idx[i]]
-        n = np.linalg.norm(away)
-        away = away / n if n > 1e-9 else np.array([0.0, 0.0, 1.0])
-        p = self.points_mm[idx[i]] + 1.2 * self.distance_mm * away if d[i] < self.distance_mm else q[i].copy()
+        p = self._push(q[i], (b - a) / max(length, 1e-9), d[i], idx[i])
         p[2] = max(p[2], self.min_z_mm)
         return self._leg(a, p, depth - 1) + self._leg(p, b, depth - 1)[1:]
 
@@ -541,7 +566,7 @@ def plan(scene: Scene, part: Part | None = None, *, transition_cost=None) -> Pla
     with _stage("rasters", timings):
         options = replace(RasterOptions.from_planning(p), film_tolerance=scene.coating.tolerance)
         rasters, skipped = [], []
-        tree, tree_pts = surface_tree(part)
+        tree, tree_pts, tree_normals = surface_tree(part)
         for q in patches:
             try:
                 rasters.append(plan_patch(part, q, labels, scene.gun, spacing, options, tree))
@@ -579,7 +604,7 @@ def plan(scene: Scene, part: Part | None = None, *, transition_cost=None) -> Pla
             "target_mm": scene.coating.target_mm,
         }
         by_patch = {r.patch.index: r for r in rasters}
-        clearance = Clearance(tree, tree_pts, p.approach_mm, p.min_nozzle_z_mm)
+        clearance = Clearance(tree, tree_pts, tree_normals, p.approach_mm, p.min_nozzle_z_mm)
         toolpath = build_toolpath(by_patch, order, p.home_mm, p.approach_mm, meta, clearance)
     return Plan(scene, part, patches, count, labels, spacing, rasters, order, toolpath, timings, tuple(skipped),
                 speed_fit, reach_fixes)

@@ -57,7 +57,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import trimesh
-from scipy.optimize import lsq_linear, minimize
+from scipy.optimize import lsq_linear
 from scipy.spatial import cKDTree
 
 from .deposition import deposition_rate
@@ -108,6 +108,7 @@ SLOWEST = 0.5
 FASTEST = 6.0
 #: Half-widths of the saturating loss of `fit_speeds`, in tolerances, run in turn.
 FIT_SCHEDULE = (2.0, 1.0, 0.5, 0.25)
+FIT_MAX_ITER = 60
 #: `fit_speeds(drop=True)` drops a stroke when that gains more than this area fraction within tolerance.
 DROP_GAIN = 0.002
 #: The film prediction that ranks candidate rasters samples the strokes every QUALITY_STEP_MM.
@@ -397,13 +398,14 @@ def patch_geometry(part: Part, patch: Patch, labels: np.ndarray, options: Raster
                           options.min_nozzle_z_mm)
 
 
-def surface_tree(part: Part, step_mm: float = HEAD_SAMPLE_MM) -> tuple[cKDTree, np.ndarray]:
-    """A KD-tree of points every <= step_mm on the part's faces (their subdivided vertices and face
-    centres), and the points (m, 3) mm: for clearance tests of the gun head and of gun-off moves."""
-    v, f = trimesh.remesh.subdivide_to_size(np.asarray(part.mesh.vertices), np.asarray(part.mesh.faces),
-                                            max_edge=step_mm)
-    pts = np.vstack([v, np.asarray(v)[f].mean(axis=1)])
-    return cKDTree(pts), pts
+def surface_tree(part: Part, step_mm: float = HEAD_SAMPLE_MM) -> tuple[cKDTree, np.ndarray, np.ndarray]:
+    """A KD-tree of points every <= step_mm on the part's faces (the centres of the faces subdivided to
+    that edge), the points (m, 3) mm and their faces' unit normals (m, 3): for clearance tests of the gun
+    head and of gun-off moves."""
+    v, f, idx = trimesh.remesh.subdivide_to_size(np.asarray(part.mesh.vertices), np.asarray(part.mesh.faces),
+                                                 max_edge=step_mm, return_index=True)
+    pts = np.asarray(v)[f].mean(axis=1)
+    return cKDTree(pts), pts, part.face_normals[idx]
 
 
 def minimax_normal(normals: np.ndarray, start: np.ndarray, iterations: int = 200) -> np.ndarray:
@@ -960,13 +962,38 @@ def fit_speeds(influence: np.ndarray, areas_mm2: np.ndarray, target_mm: float, s
         best, best_in = vv, max(got, within(vv))
 
 
+def _projected_descent(fun, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, iterations: int) -> np.ndarray:
+    """Minimise fun(x) -> (value, gradient) over the box lo <= x <= hi: projected gradient steps with the
+    Barzilai-Borwein step length and backtracking (each step lowers the value). Numpy only: a few dozen
+    variables, where a general solver's per-iteration overhead dominates."""
+    x = np.clip(x0, lo, hi)
+    f, g = fun(x)
+    scale = float(np.max(hi - lo)) if np.isfinite(hi - lo).all() else 1.0
+    step = 0.1 * scale / max(float(np.linalg.norm(g)), 1e-300)
+    for _ in range(iterations):
+        while True:
+            xn = np.clip(x - step * g, lo, hi)
+            fn, gn = fun(xn)
+            if fn <= f or step < 1e-12 * scale:
+                break
+            step *= 0.5
+        dx, dg = xn - x, gn - g
+        if np.abs(dx).max() <= 1e-9 * scale:
+            return xn
+        denom = float(dx @ dg)
+        step = float(dx @ dx) / denom if denom > 1e-300 else 2.0 * step
+        x, f, g = xn, fn, gn
+    return x
+
+
 def _fit(influence: np.ndarray, areas_mm2: np.ndarray, target_mm: float, speeds_mm_s: np.ndarray,
          tolerance: float, slowest: float, fastest: float, v_max_mm_s: float, thorough: bool = True) -> np.ndarray:
     """Stroke speeds (k,) that put as much of the area as they can within target +- tolerance.
 
     The film is linear in u = 1 / v: film = influence (m, k) @ u (influence at 1 mm/s). Starts: the
-    raster's speeds, the bounded least-squares fit of sum a (film / target - 1)^2, and that fit with
-    each stroke in turn at its fastest (unless not thorough); from each, L-BFGS-B on a saturating loss
+    bounded least-squares fit of sum a (film / target - 1)^2, and unless not thorough the raster's speeds
+    and the fit with each stroke in turn at its fastest (on every other half-width of the schedule);
+    from each, projected gradient descent (`_projected_descent`) on a saturating loss
     sum a (1 - exp(-(max(0, |e| - h) / h)^2)), e = film / target - 1, h a half-width, which counts a point far outside the band no more than one just outside (it is lost either
     way), so a few overlaps at borders do not drag the rest of the film off target. The speeds with the
     largest area fraction within the band win (the raster's speeds if nothing beats them). The loss's
@@ -999,19 +1026,17 @@ def _fit(influence: np.ndarray, areas_mm2: np.ndarray, target_mm: float, speeds_
         return f, rel.T @ de
 
     best, best_in = u0, within(u0)
-    bounds = list(zip(lo, hi))
-    starts = [np.clip(u0, lo, hi), ls]
+    starts = [(ls, FIT_SCHEDULE)] + ([(np.clip(u0, lo, hi), FIT_SCHEDULE)] if thorough else [])
     for j in np.flatnonzero(used) if thorough else ():  # each stroke nearly off: another basin to start from
         off = ls.copy()
         off[j] = lo[j]
-        starts.append(off)
-    for start in starts:
+        starts.append((off, FIT_SCHEDULE[1::2]))
+    for start, schedule in starts:
         u = start
         if within(u) > best_in + 1e-12:
             best, best_in = u, within(u)
-        for factor in FIT_SCHEDULE:  # wide band first, then narrower: fewer poor local optima
-            u = minimize(loss, u, args=(factor * tolerance,), jac=True, method="L-BFGS-B", bounds=bounds,
-                         options={"maxiter": 200}).x
+        for factor in schedule:  # wide band first, then narrower: fewer poor local optima
+            u = _projected_descent(lambda x: loss(x, factor * tolerance), u, lo, hi, FIT_MAX_ITER)
             got = within(u)
             if got > best_in + 1e-12:
                 best, best_in = u, got
