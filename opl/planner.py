@@ -4,18 +4,31 @@
 
 1. part: the mesh in world mm with its paint mask (opl.part; read from disk unless a Part is passed in);
 2. segmentation: patches (opl.segmentation; K fixed or "auto");
-3. spacing: stroke spacing w and speed v for the film target (opl.spacing);
-4. rasters: per patch, every candidate raster scored and the best one chosen (opl.raster);
-5. sequence: patch order and direction over the chosen rasters' (start, end) nozzle points
+3. spacing: stroke spacing w and speed v of the periodic raster, for the film target with a ripple of
+   `Scene.spacing_tolerance` (by default half the coating tolerance; opl.spacing): the other half is
+   left to what the periodic raster does not see (edges, curvature, borders, the robot);
+4. rasters: per patch, every candidate raster scored and the best one chosen (opl.raster; with the
+   speed fit on, candidates that tie on coverage and time are ranked by their predicted film);
+5. corners (`corner_strokes`): a stroke along each concave corner, on its bisector (opl.raster);
+6. reach (`reach_tilt`, where the scene names a robot): a stroke the robot's IK cannot reach is tilted
+   about its travel axis until it can (`robot_reach`, `ReachFix`);
+7. speeds (`speed_fit`): the film every stroke lays at every painted face (3D deposition law, the part's
+   self-occlusion) is linear in 1 / speed, so the speeds are fitted to put the largest area within
+   target +- tolerance; strips, corner strokes and outermost lines first try tilts, and strokes that do
+   more harm than good are dropped (`SpeedFit`). This is where overspray between patches, narrow strips
+   and curvature are compensated;
+8. sequence: patch order and direction over the chosen rasters' (start, end) nozzle points
    (opl.sequencing), from the home point and back; cost = straight-line distance, or a cost injected by
    the caller (`transition_cost`: a callable cost(exit_point, entry_point) or a matrix as
    opl.sequencing takes it, e.g. the robot's transition time);
-6. tool path: approach from home, each patch's strokes (gun on) joined by turns (gun off), transitions
+9. tool path: approach from home, each patch's strokes (gun on) joined by turns (gun off), transitions
    between patches, retreat to home (opl.toolpath).
 
 Turn, transition, approach and retreat segments are a few waypoints only (start, lifted points, end);
 the robot's timing fills them in. A transition lifts the gun back along its spray axis by approach_mm at
-both ends. An `OplError` raised in a stage is re-raised with the stage named.
+both ends; where the straight legs between those lifted points (and home) come closer to the part than
+approach_mm, or below `min_nozzle_z_mm`, detour waypoints take them round it (`Clearance`). An
+`OplError` raised in a stage is re-raised with the stage named.
 """
 
 from __future__ import annotations

@@ -20,7 +20,15 @@ For one patch (opl.segmentation.Patch):
        inside the edge (or at least a_eff - w outside it when a_eff > w), so no stroke that would add
        more than that to the edge is missing and the edge keeps the raster's film;
      - shared side (a smooth border with another patch): margin = -w/2, the outermost stroke runs half a
-       spacing inside the border, so the two patches' rasters continue each other's spacing across it.
+       spacing inside the border, so the two patches' rasters continue each other's spacing across it;
+     - closed side (a free edge at a concave corner, where the gun cannot pass: the outermost line keeps
+       under half its length once the blocked samples are cut): the raster is anchored there instead,
+       its outermost line w - a_eff inside the edge, moved in by 0.1 w steps up to w / 2 until clear.
+   A band free at both sides (a panel, a narrow strip) is also rastered with a fitted lattice
+   (`LatticeFit`): the fewest lines whose 1D film, the sum of one pass's lateral profile, keeps within
+   the spacing ripple over the whole band, edges included, at any spacing (the ripple is not monotone in
+   w), centred, the speed scaled to keep the film level; both lattices are candidates. A strip narrower
+   than the footprint gets one stroke down its middle.
    Each line's stroke spans the patch within the band of half a spacing either side of it (gaps shorter
    than twice the along-stroke extension are bridged, longer ones split the stroke); an end on a shared
    border is where the line itself crosses the border.
@@ -38,14 +46,30 @@ For one patch (opl.segmentation.Patch):
    face normals smoothed over the footprint scale (a Gaussian of radius `normal_smoothing_mm`, default
    the footprint half-width, interpolated barycentrically), so it does not jitter with the mesh; the
    nozzle sits at the standoff along that axis and sprays along -axis, its long axis across the stroke.
+   A patch whose normals spread more than 60 deg from its best-fit normal (a sheet rolling round an
+   edge) is projected onto the plane bisecting its normals (`minimax_normal`) instead. A line on the
+   patch that would lose most of its band to blocked samples (next to a concave corner) tilts the gun
+   about its travel axis, 15, 30, 45 deg either way, aimed at the same points, and keeps the first tilt
+   that clears 90 % of it (else the best).
 6. Patterns. "zigzag" reverses every other line (short turns); "one-way" sprays every line the same
    way and flies back with the gun off over a lifted midpoint.
 7. Scores (opl.path_score). For every candidate (direction x pattern x projection): the paper's dc, ps,
    lm, its G across the patch's candidates, an estimated cycle time and the coverage (area fraction of
-   the patch within 0.6 w of a stroke). Stroke samples where the nozzle would be inside the part or have
-   part geometry closer than 0.8 x standoff in front of it are cut out (the stroke is split there and
-   pieces that are only extension are dropped), which is where coverage can fall short. The chosen
-   candidate: best coverage (within 1 %), then within `time_slack` of the fastest, then the largest G.
+   the patch within 0.6 w of a stroke). Stroke samples where the nozzle would be inside the part, have
+   part geometry in front of it closer than 0.8 x standoff (closer than its own aim point, for a sample
+   aimed at the patch), bring the gun head (60 mm behind the nozzle) within ~30 mm of the part, or go
+   below `min_nozzle_z_mm` are cut out (the stroke is split there and pieces that are only extension are
+   dropped), which is where coverage can fall short. The chosen candidate: best coverage (within 1 %),
+   then within `time_slack` of the fastest, then those along `preferred_axis` if any, then (with
+   `film_select`) those whose predicted film after fitted speeds (`film_quality`) keeps the most of the
+   patch within 0.8 x the film tolerance, then the largest G.
+8. Corners. A boundary edge of a patch where the surface meets a wall (a ray across it, just off the
+   face, hits a face turned back within 40 mm: `concave_edges`) is a concave corner; neither face's
+   raster can put its footprint past it. `corner_stroke` lays one stroke along it, aimed at the corner
+   line with the gun on the bisector of the two normals, running on b past its ends.
+9. Film (`stroke_influence`, `fit_speeds`). The film a stroke lays at surface points at 1 mm/s, by the
+   3D deposition law of opl.deposition (with the part's self-occlusion, and no far end to the cone: paint
+   that passes a narrow face lands on what lies behind it); the planner fits every stroke's speed to it.
 
 Everything here is in the world frame, mm, s, rad.
 """
