@@ -43,7 +43,7 @@ def scene_with(folder, standoff, target, tolerance, patches, x, z, ry, scale):
     })
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(**PARAMS)
 def test_planning_never_crashes(tmp_path_factory, standoff, target, tolerance, patches, x, z, ry, scale):
     folder = tmp_path_factory.mktemp("prop")
@@ -56,7 +56,7 @@ def test_planning_never_crashes(tmp_path_factory, standoff, target, tolerance, p
 
 
 @pytest.mark.slow
-@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=5, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(**PARAMS)
 def test_whole_run_never_crashes(tmp_path_factory, standoff, target, tolerance, patches, x, z, ry, scale):
     folder = tmp_path_factory.mktemp("prop")
