@@ -1,6 +1,7 @@
 #!/usr/bin/env python3
 """Planning benchmark: time, patches, strokes and path lengths per shipped scene; segmentation methods
-compared on flatness; optionally the film the chosen strokes lay (3D deposition law, no occlusion).
+compared on flatness; the planner's predicted film (speed fit, with occlusion); optionally the film the
+chosen strokes lay by an independent integral (3D deposition law, no occlusion).
 
     .venv/bin/python tools/bench_planning.py [--scenes panel seat chair] [--film] [--repeat 3]
 
@@ -71,6 +72,11 @@ def main(argv=None) -> int:
             p5, p50, p95 = np.percentile(f[m], [5, 50, 95])
             print(f"{'':8} film/target p5 {p5:.3f} median {p50:.3f} p95 {p95:.3f}; "
                   f"{within:.1%} of the area within +-{scene.coating.tolerance:.0%}")
+        if pl.speed_fit is not None:  # the planner's own prediction (occlusion included)
+            b, a_ = pl.speed_fit.before, pl.speed_fit.after
+            print(f"{'':8} speed fit: predicted within +-{scene.coating.tolerance:.0%} "
+                  f"{b['within_tolerance_area_fraction']:.1%} (raster speeds) -> {a_['within_tolerance_area_fraction']:.1%} "
+                  f"(fitted), mean {a_['mean_rel']:.3f}, {len(pl.speed_fit.dropped)} stroke(s) dropped")
     print()
     print("segmentation on the seat (same K): area-weighted mean normal deviation, deg; time, s")
     part = load_part(load_scene(ROOT / "scenes" / "seat.toml"))

@@ -227,7 +227,16 @@ def run(args) -> int:
     k = f"auto K = {result.patch_count.k}" if result.patch_count else f"K = {scene.planning.patches}"
     print(f"  patches    {len(result.patches)} ({scene.planning.segmentation}, {k})")
     print(f"  spacing    w {result.spacing.w_mm:.1f} mm, v {result.spacing.v_mm_s:.1f} mm/s, film {scene.coating.target_mm:g} mm "
-          f"+-{scene.coating.tolerance:.0%} ({result.spacing.method})")
+          f"+-{scene.coating.tolerance:.0%}, raster ripple +-{scene.spacing_tolerance:.1%} ({result.spacing.method})")
+    fit = result.speed_fit
+    if fit is not None:
+        v = list(fit.speeds_mm_s.values())
+        print(f"  speeds     fitted {min(v):.0f}..{max(v):.0f} mm/s, {len(fit.dropped)} stroke(s) dropped; predicted film "
+              f"within tolerance {fit.before['within_tolerance_area_fraction']:.1%} -> "
+              f"{fit.after['within_tolerance_area_fraction']:.1%} of the area (no robot, occlusion included)")
+    tilts = [f for f in result.reach_fixes if f.tilt_rad is not None]
+    if result.reach_fixes:
+        print(f"  reach      {len(tilts)} stroke(s) tilted into reach, {len(result.reach_fixes) - len(tilts)} still out of it")
     print(f"  strokes    {result.n_strokes}, spray length {lengths.get('stroke', 0.0) / 1000:.2f} m, "
           f"estimated spray time {sum(r.best.time_s for r in result.rasters):.1f} s")
     print(f"  path       {result.toolpath.length_mm / 1000:.2f} m in total; order {result.order.order.tolist()} "

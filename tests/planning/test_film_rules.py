@@ -255,3 +255,45 @@ def test_smooth_segmentation_cuts_at_creases_only():
     across = both & (labels[a] != labels[b])
     assert (cos[across] < math.cos(sharp)).all()  # patches meet only at creases
     assert len(patches) == 6  # cushion top, cushion front, backrest front and top, two front legs
+
+
+# ------------------------------------------------------------------------------- tilts, limits, choices
+
+
+def test_a_tilt_keeps_the_aim_the_standoff_and_a_right_handed_frame():
+    from opl.raster import tilted
+
+    part = part_of(panel_mesh(400.0, 300.0))
+    pl = plan(panel_scene(speed_fit=False), part)
+    s = pl.rasters[0].best.strokes[0]
+    t = tilted(s, math.radians(30.0), GUN.standoff_mm)
+    assert np.allclose(t.surface_mm, s.surface_mm)
+    assert np.allclose(np.linalg.norm(t.surface_mm - t.positions_mm, axis=1), GUN.standoff_mm)
+    assert np.allclose((t.surface_mm - t.positions_mm) / GUN.standoff_mm, t.rotations[:, :, 2])  # sprays at the aim
+    assert np.allclose(np.einsum("nij,nik->njk", t.rotations, t.rotations), np.eye(3), atol=1e-9)
+    assert np.allclose(np.linalg.det(t.rotations), 1.0)
+    assert np.allclose(t.rotations[:, :, 1], s.rotations[:, :, 1])  # about the travel axis
+    cos = np.einsum("ij,ij->i", t.rotations[:, :, 2], s.rotations[:, :, 2])
+    assert np.allclose(cos, math.cos(math.radians(30.0)))
+
+
+def test_min_nozzle_z_cuts_strokes_below_it():
+    part = part_of(panel_mesh(400.0, 300.0, z0_mm=300.0))  # a panel from z = 150 to 450
+    free = plan(panel_scene(speed_fit=False, corner_strokes=False), part)
+    assert min(s.positions_mm[:, 2].min() for s in free.toolpath.strokes) < 200.0
+    cut = plan(panel_scene(speed_fit=False, corner_strokes=False, min_nozzle_z_mm=200.0), part)
+    assert min(s.positions_mm[:, 2].min() for s in cut.toolpath.strokes) >= 200.0 - 1e-9
+    for seg in cut.toolpath.segments:
+        if seg.kind in ("transition", "approach", "retreat"):
+            assert seg.positions_mm[1:-1, 2].min(initial=np.inf) >= 200.0 - 1e-9
+
+
+def test_select_prefers_the_preferred_plans_within_the_time_slack_only():
+    from opl.path_score import select
+
+    g = np.array([0.9, 0.1, 0.5])
+    t = np.array([10.0, 10.4, 20.0])
+    assert select(g, t) == 0
+    assert select(g, t, preferred=np.array([False, True, True])) == 1  # within 5 % of the fastest
+    assert select(g, t, preferred=np.array([False, False, True])) == 0  # too slow to be preferred
+    assert select(g, t, quality=lambda idx: np.where(idx == 1, 0.99, 0.90)) == 1  # better film first
