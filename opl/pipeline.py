@@ -13,7 +13,8 @@ import numpy as np
 
 from .coating import CoatingMap, SprayRecord, simulate_coating
 from .errors import ConfigError, KinematicsError, TimingError
-from .planner import Plan, PatchOrder, build_toolpath, plan
+from .planner import Clearance, Plan, PatchOrder, build_toolpath, plan
+from .raster import surface_tree
 from .scene import Scene
 from .stages import StageClock, stage
 from .surface_samples import SurfaceSamples, max_edge_for_gun, sample_surface
@@ -75,15 +76,17 @@ def _pose(position_mm: np.ndarray, rotation: np.ndarray) -> np.ndarray:
 
 def time_cost_matrix(robot, plan_: Plan) -> np.ndarray:
     """(2n + 1)^2 node matrix of robot transition times (s): node 2i / 2i + 1 = start / end of the i-th
-    planned raster, node 2n = home; C[a, b] = rest-to-rest move from leaving at a to entering at b."""
+    planned raster, node 2n = the robot's home pose; C[a, b] = rest-to-rest move from leaving at a to
+    entering at b (1000 s where a pose has no IK solution, so the order avoids it)."""
     from .robot.timing import transition_time_s
 
     poses = []
     for r in plan_.rasters:
         first, last = r.best.strokes[0], r.best.strokes[-1]
         poses += [_pose(first.positions_mm[0], first.rotations[0]), _pose(last.positions_mm[-1], last.rotations[-1])]
-    home = plan_.toolpath.segments[0]  # the approach starts at the home point with the first stroke's attitude
-    poses.append(_pose(home.positions_mm[0], home.rotations[0]))
+    from .robot.kinematics import forward_kinematics
+
+    poses.append(forward_kinematics(robot, robot.home_q_rad[None])[0])  # the program starts and ends at home
     n = len(poses)
     cost = np.zeros((n, n))
     for a in range(n):
@@ -114,7 +117,8 @@ def resequence_by_time(robot, plan_: Plan) -> Plan:
                        tuple(seq.transition_costs), seq.method, "time")
     by_patch = {r.patch.index: r for r in plan_.rasters}
     meta = dict(plan_.toolpath.meta, sequence_cost=order.total_cost, sequence_cost_kind="time")
-    toolpath = build_toolpath(by_patch, order, p.home_mm, p.approach_mm, meta)
+    clearance = Clearance(*surface_tree(plan_.part), p.approach_mm, p.min_nozzle_z_mm)
+    toolpath = build_toolpath(by_patch, order, p.home_mm, p.approach_mm, meta, clearance)
     return replace(plan_, order=order, toolpath=toolpath)
 
 
@@ -140,9 +144,10 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
     clock = StageClock()
     robot = robot_for(scene)
     with stage("plan", clock, show_progress) as progress:
-        planned = plan(scene)
-        if scene.planning.sequencing_cost == "time":
-            planned = resequence_by_time(robot, planned)
+        if scene.planning.sequencing_cost == "time":  # order by distance first, then by robot time
+            planned = resequence_by_time(robot, plan(scene.with_planning(sequencing_cost="distance")))
+        else:
+            planned = plan(scene)
         progress(1.0)
     mesh = planned.part.mesh
     with stage("kinematics", clock, show_progress) as progress:

@@ -89,3 +89,29 @@ def test_play_reproduces_the_run(small_scene, small_run, tmp_path):
     np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-9)
     r = json.loads((out / "report.json").read_text())
     assert r["cycle_time_s"] == pytest.approx(json.loads((small_run / "report.json").read_text())["cycle_time_s"])
+
+
+def test_sequencing_by_robot_time(tmp_path):
+    """sequencing_cost = "time": the order is solved on ruckig transition times, and its cost is the sum
+    of the matrix entries along the chosen tour."""
+    from opl.pipeline import robot_for, run_scene, time_cost_matrix
+    from opl.scene import load_scene
+
+    from .conftest import write_small_scene
+
+    scene = load_scene(write_small_scene(tmp_path, **{"patches = 1": 'patches = 2\nsegmentation = "kmeans"',
+                                                     'segmentation = "planar"\n': "",
+                                                     "seed = 3": 'seed = 3\nsequencing_cost = "time"'}))
+    result = run_scene(scene, show_progress=False, film_frames=2)
+    order = result.plan.order
+    assert order.cost_kind == "time" and len(order.order) == 2
+    cost = time_cost_matrix(robot_for(scene), result.plan)
+    assert np.all(cost[cost > 0] < 10.0)  # every pose reachable, moves of seconds
+    index = {r.patch.index: i for i, r in enumerate(result.plan.rasters)}
+    nodes = [2 * len(index)]
+    for pid, rev in zip(order.order, order.reversed):
+        i = index[int(pid)]
+        nodes += [2 * i + 1, 2 * i] if rev else [2 * i, 2 * i + 1]
+    nodes.append(2 * len(index))
+    total = sum(cost[nodes[k], nodes[k + 1]] for k in range(0, len(nodes) - 1, 2))  # home, between, home
+    assert order.total_cost == pytest.approx(total, rel=1e-9)
