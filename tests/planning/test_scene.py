@@ -131,8 +131,8 @@ def test_bad_toml_and_missing_file(tmp_path):
 
 
 def test_every_planning_key_is_documented():
-    """The README draft lists every key the reader accepts."""
-    text = (SCENES.parent / "tests" / "planning" / "README-scenes.md").read_text()
+    """The README lists every key the reader accepts."""
+    text = (SCENES.parent / "README.md").read_text()
     from opl.scene import _Table
 
     seen = {}
