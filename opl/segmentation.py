@@ -58,6 +58,7 @@ from scipy.sparse.csgraph import connected_components
 
 from .errors import ConfigError, GeometryError
 from .part import Part
+from .surface import mesh_curvature
 
 METHODS = ("none", "smooth", "kmeans", "curvature-kmeans", "planar")
 KMEANS_MAX_ITER = 100
@@ -264,10 +265,6 @@ def _curvature_q(part: Part, pf: _Faces, params: SegmentationParams) -> np.ndarr
     faces = np.asarray(part.mesh.faces)[pf.ids]
     used, inv = np.unique(faces.ravel(), return_inverse=True)
     sub = trimesh.Trimesh(np.asarray(part.mesh.vertices)[used], inv.reshape(-1, 3), process=False)
-    try:
-        from .surface import mesh_curvature
-    except ImportError:  # opl.surface not there yet
-        mesh_curvature = _mesh_curvature_fallback
     gauss, mean = mesh_curvature(sub, params.curvature_radius_mm)
     boundary = np.zeros(len(used), dtype=bool)
     edges = sub.edges_sorted
@@ -276,22 +273,6 @@ def _curvature_q(part: Part, pf: _Faces, params: SegmentationParams) -> np.ndarr
     gauss = np.where(boundary, 0.0, gauss)  # a boundary vertex's angle defect is not Gaussian curvature
     kv = np.abs(gauss + mean)
     return 1.0 + params.curvature_weight_mm * kv[sub.faces].mean(axis=1)
-
-
-def _mesh_curvature_fallback(mesh, radius_mm: float = 0.0):
-    """Angle-defect Gaussian and dihedral mean curvature point values (used if opl.surface is missing)."""
-    verts = np.asarray(mesh.vertices, dtype=float)
-    area = np.zeros(len(verts))
-    np.add.at(area, mesh.faces.ravel(), np.repeat(mesh.area_faces / 3.0, 3))
-    gauss = np.asarray(mesh.vertex_defects, dtype=float)
-    edges = mesh.face_adjacency_edges
-    length = np.linalg.norm(verts[edges[:, 0]] - verts[edges[:, 1]], axis=1)
-    signed = np.where(mesh.face_adjacency_convex, 1.0, -1.0) * mesh.face_adjacency_angles * length / 4.0
-    mean = np.zeros(len(verts))
-    np.add.at(mean, edges[:, 0], signed)
-    np.add.at(mean, edges[:, 1], signed)
-    safe = np.where(area > 0, area, 1.0)
-    return gauss / safe, mean / safe
 
 
 # ------------------------------------------------------------------------------------------ methods
