@@ -10,6 +10,10 @@
 4. rasters: per patch, every candidate raster scored and the best one chosen (opl.raster; with the
    speed fit on, candidates that tie on coverage and time are ranked by their predicted film);
 5. corners (`corner_strokes`): a stroke along each concave corner, on its bisector (opl.raster);
+   edges (`edge_strokes`): at each sharp external edge between painted faces, opl.corner3d's
+   variable-tilt strokes, the adjacent patches' raster strokes cut out of its band (opl.edges,
+   `_with_edge_strokes`); the speed fit below refits their speeds too, since the corner model's speeds
+   assume two endless faces with an ideal raster beyond the band and no other patch's overspray;
 6. reach (`reach_tilt`, where the scene names a robot): a stroke the robot's IK cannot reach is tilted
    about its travel axis until it can (`robot_reach`, `ReachFix`);
 7. speeds (`speed_fit`): the film every stroke lays at every painted face (3D deposition law, the part's
@@ -43,6 +47,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation, Slerp
 
 
+from .edges import SharpEdge, edge_stroke_set, keep_out, on_surface, parallel_line_mm, sharp_edges, zigzag
 from .errors import ConfigError, OplError, PlanningError
 from .part import Part, load_part
 from .raster import (TILTS_RAD, Candidate, PatchRaster, RasterOptions, Stroke, connections, corner_stroke,
@@ -55,6 +60,8 @@ from .toolpath import Segment, ToolPath
 
 #: A corner stroke whose aim points lie (median) within this of another's is the same corner.
 CORNER_DUPLICATE_MM = 40.0
+#: Edge strokes (and trimmed raster pieces) count as aimed at the part within this many spacings of it.
+ON_SURFACE_SPACINGS = 0.3
 #: The speed fit predicts the film at up to FIT_MAX_FACES painted faces, strokes sampled every FIT_STEP_MM.
 FIT_MAX_FACES = 3000
 FIT_STEP_MM = 6.0
@@ -87,7 +94,8 @@ class Plan:
     patches: the segmentation; patch_count: the "auto" enumeration (None when K was fixed); labels:
     (n_faces,) patch index per part face (-1: not painted); spacing; rasters: one per planned patch (in
     patch order), with every candidate and its scores; order: patch indices in spray order; toolpath;
-    timings_s: wall time per stage; skipped: (patch index, reason) of patches no raster could spray.
+    timings_s: wall time per stage; skipped: (patch index, reason) of patches no raster could spray;
+    edges: the `EdgePlan` of each sharp edge sprayed with edge strokes.
     """
 
     scene: Scene
@@ -103,6 +111,7 @@ class Plan:
     skipped: tuple[tuple[int, str], ...] = ()
     speed_fit: "SpeedFit | None" = None
     reach_fixes: tuple = ()
+    edges: tuple = ()
 
     @property
     def chosen(self) -> tuple[Candidate, ...]:
@@ -147,6 +156,7 @@ class Plan:
             "skipped": [{"patch": i, "reason": why} for i, why in self.skipped],
             "spacing": self.spacing.as_dict(),
             "speed_fit": None if self.speed_fit is None else self.speed_fit.as_dict(),
+            "edges": [e.as_dict() for e in self.edges],
             "reach_tilts": [{"patch": f.patch, "stroke": f.stroke,
                              "tilt_deg": None if f.tilt_rad is None else math.degrees(f.tilt_rad)}
                             for f in self.reach_fixes],
@@ -465,6 +475,91 @@ def _with_corner_strokes(rasters: tuple[PatchRaster, ...], part: Part, tree, sce
     return tuple(out)
 
 
+@dataclass(frozen=True)
+class EdgePlan:
+    """The edge strokes laid at one sharp edge (opl.edges): the edge, the set's raster_start_mm, the patch
+    the strokes were added to (-1: none), and how many of the set's strokes were kept (aimed at the
+    painted surface and clear of the part) of how many."""
+
+    edge: SharpEdge
+    raster_start_mm: float
+    patch: int
+    strokes: int
+    of: int
+
+    def as_dict(self) -> dict:
+        return self.edge.as_dict() | {"raster_start_mm": self.raster_start_mm, "patch": self.patch,
+                                      "strokes": self.strokes, "of": self.of}
+
+
+def _with_edge_strokes(rasters: tuple[PatchRaster, ...], part: Part, labels: np.ndarray, tree, scene: Scene,
+                       spacing: SpacingResult) -> tuple[tuple[PatchRaster, ...], tuple[EdgePlan, ...]]:
+    """The chosen rasters with the variable-tilt strokes of every sharp external edge (opl.edges): the
+    two adjacent patches' raster strokes cut out of the edge's band, each face's edge strokes spread to
+    meet a raster line parallel to the edge just past it, the strokes aimed at the painted surface and
+    clear of the part kept, zigzagged across the edge and added to the larger adjacent patch that still
+    has strokes, at the start or the end of its strokes (whichever is nearer). A patch left with no
+    stroke is dropped (the edge strokes paint it)."""
+    p = scene.planning
+    edges = sharp_edges(part, labels, p.edge_dihedral_max_rad, p.edge_min_length_mm)
+    if not edges:
+        return rasters, ()
+    w, v = spacing.w_mm, spacing.v_mm_s
+    sets = [edge_stroke_set(e, scene.gun, scene.standoff_mm, scene.coating.target_mm, w, v,
+                            p.edge_overspray_along_mm, p.seed) for e in edges]
+    painted = cKDTree(part.face_centers_mm[part.paint_mask])
+    near = ON_SURFACE_SPACINGS * w
+    index = {r.patch.index: i for i, r in enumerate(rasters)}
+    strokes = {r.patch.index: list(r.best.strokes) for r in rasters}
+    for pid in strokes:
+        mine = [es for es in sets if pid in es.edge.patches]
+        strokes[pid] = keep_out(strokes[pid], mine, 2.0 * scene.gun.half_length_mm, painted, near)
+    extra: dict[int, list[Stroke]] = {}
+    report = []
+    for es in sets:
+        for face, pid in zip((1, 2), es.edge.patches):
+            es = es.meeting(face, parallel_line_mm(es, face, strokes.get(pid, [])))
+        owners = [q for q in es.edge.patches if q in strokes]
+        if not owners:
+            continue
+        owner = max(owners, key=lambda q: (len(strokes[q]) > 0, rasters[index[q]].patch.area_mm2, -q))
+        line = max([s.line for s in strokes[owner]] + [s.line for s in extra.get(owner, [])] + [-1]) + 1
+        world = es.world_strokes(p.step_mm, owner, line)
+        keep = [i for i, s in enumerate(world) if on_surface(s, painted, near, es.edge)
+                and stroke_clear(part, tree, s, es.strokes[i].standoff_mm, p.min_nozzle_z_mm)]
+        if not keep:
+            report.append(EdgePlan(es.edge, es.raster_start_mm, owner, 0, len(world)))
+            continue
+        across = [float((world[i].surface_mm[0] - es.edge.start_mm) @ es.frame[:, 0]) for i in keep]
+        extra.setdefault(owner, []).extend(zigzag([world[i] for i in keep], across))
+        report.append(EdgePlan(es.edge, es.raster_start_mm, owner, len(keep), len(world)))
+    out = []
+    for r in rasters:
+        pid = r.patch.index
+        own, add = strokes[pid], extra.get(pid, [])
+        if add and own:
+            first, last = own[0].start_mm, own[-1].end_mm
+            options = [(np.linalg.norm(seq[0].start_mm - last), "end", seq) for seq in (add, _flipped(add))]
+            options += [(np.linalg.norm(seq[-1].end_mm - first), "start", seq) for seq in (add, _flipped(add))]
+            _, where, seq = min(options, key=lambda o: o[0])
+            own = own + seq if where == "end" else seq + own
+        elif add:
+            own = add
+        if not own:
+            continue
+        best = r.best
+        conns = connections(own, best.pattern, best.plane.normal, p.approach_mm)
+        cands = list(r.candidates)
+        cands[r.chosen] = replace(best, strokes=tuple(own), connections=tuple(conns))
+        out.append(replace(r, candidates=tuple(cands)))
+    return tuple(out), tuple(report)
+
+
+def _flipped(strokes: list[Stroke]) -> list[Stroke]:
+    """The same strokes flown in the opposite order and direction."""
+    return [s.reversed() for s in strokes[::-1]]
+
+
 def fit_faces(part: Part) -> np.ndarray:
     """The painted faces the speed fit predicts the film at: all of them, or every k-th of more than
     FIT_MAX_FACES (the film is smooth over the footprint's scale, tens of faces across)."""
@@ -481,9 +576,11 @@ def _refine_tilts(strokes: list[Stroke], infl: np.ndarray, rasters, part: Part, 
     pts, nrm = part.face_centers_mm[faces], part.face_normals[faces]
     v0 = np.array([s.speed_mm_s for s in strokes])
     single = {r.patch.index for r in rasters if len(r.best.strokes) == 1}
-    outer = {(r.patch.index, ln) for r in rasters for ln in
-             (min(s.line for s in r.best.strokes if s.kind == "raster"),
-              max(s.line for s in r.best.strokes if s.kind == "raster"))}
+    outer = set()
+    for r in rasters:
+        lines = [s.line for s in r.best.strokes if s.kind == "raster"]
+        if lines:
+            outer |= {(r.patch.index, min(lines)), (r.patch.index, max(lines))}
     strokes, infl = list(strokes), infl.copy()
 
     def score(m):
@@ -492,7 +589,7 @@ def _refine_tilts(strokes: list[Stroke], infl: np.ndarray, rasters, part: Part, 
 
     current = score(infl)
     for j, s in enumerate(strokes):
-        if not (s.kind == "corner" or s.patch in single or (s.patch, s.line) in outer):
+        if not (s.kind in ("corner", "edge") or s.patch in single or (s.patch, s.line) in outer):
             continue
         best = None
         for tilt in TILTS_RAD[1:]:
@@ -591,6 +688,12 @@ def plan(scene: Scene, part: Part | None = None, *, transition_cost=None) -> Pla
     if p.corner_strokes:
         with _stage("corners", timings):
             rasters = _with_corner_strokes(rasters, part, tree, scene, spacing.v_mm_s)
+    edge_plans: tuple[EdgePlan, ...] = ()
+    if p.edge_strokes:
+        with _stage("edges", timings):
+            rasters, edge_plans = _with_edge_strokes(rasters, part, labels, tree, scene, spacing)
+            if not rasters:
+                raise PlanningError(f"{scene.source}: no strokes left after the edge strokes")
     reach_fixes: tuple[ReachFix, ...] = ()
     reach = robot_reach(scene) if p.reach_tilt else None
     if reach is not None:
@@ -620,4 +723,4 @@ def plan(scene: Scene, part: Part | None = None, *, transition_cost=None) -> Pla
         clearance = Clearance(tree, tree_pts, tree_normals, p.approach_mm, p.min_nozzle_z_mm)
         toolpath = build_toolpath(by_patch, order, p.home_mm, p.approach_mm, meta, clearance)
     return Plan(scene, part, patches, count, labels, spacing, rasters, order, toolpath, timings, tuple(skipped),
-                speed_fit, reach_fixes)
+                speed_fit, reach_fixes, edge_plans)

@@ -110,7 +110,9 @@ class PlanningSpec:
     approach_mm: retract distance along the spray axis for approach, retreat and transitions.
     travel_speed_mm_s, accel_mm_s2: gun-off speed and acceleration used for cycle-time estimates only.
     surface_spacing: space the raster lines w apart along the surface across the strokes (true) or
-    along the projection plane (false, the paper's way).
+    along the projection plane (false, the paper's way). edge_strokes: spray the sharp external edges
+    between painted faces (dihedral at most edge_dihedral_max_rad, at least edge_min_length_mm long) with
+    opl.corner3d's variable-tilt strokes (opl.edges).
     """
 
     segmentation: str = "planar"
@@ -145,6 +147,13 @@ class PlanningSpec:
     min_nozzle_z_mm: float = -math.inf
     reach_tilt: bool = True
     corner_strokes: bool = True
+    edge_strokes: bool = False
+    edge_dihedral_max_rad: float = math.radians(150.0)
+    edge_min_length_mm: float = 100.0
+
+
+#: The dihedral angles the edge strokes are modelled for (opl.corner3d.DIHEDRAL_RANGE_DEG).
+EDGE_DIHEDRAL_RANGE_DEG = (60.0, 150.0)
 
 
 @dataclass(frozen=True)
@@ -478,6 +487,10 @@ def _parse_planning(t: _Table) -> PlanningSpec:
         min_nozzle_z_mm=t.finite("min_nozzle_z_mm", d.min_nozzle_z_mm),
         reach_tilt=t.boolean("reach_tilt", d.reach_tilt),
         corner_strokes=t.boolean("corner_strokes", d.corner_strokes),
+        edge_strokes=t.boolean("edge_strokes", d.edge_strokes),
+        edge_dihedral_max_rad=math.radians(t.finite("edge_dihedral_max_deg", math.degrees(d.edge_dihedral_max_rad),
+                                                    lo=EDGE_DIHEDRAL_RANGE_DEG[0], hi=EDGE_DIHEDRAL_RANGE_DEG[1])),
+        edge_min_length_mm=t.finite("edge_min_length_mm", d.edge_min_length_mm, lo=0.0, lo_open=True),
     )
     t.close()
     return _check_planning_values(spec, t.source)
@@ -498,6 +511,12 @@ def _check_planning_values(spec: PlanningSpec, source: str) -> PlanningSpec:
                           f"must be a non-zero direction")
     if spec.spacing_tolerance is not None and not (0.0 < spec.spacing_tolerance < 1.0):
         raise ConfigError(f"{source}: [planning] spacing_tolerance = {spec.spacing_tolerance:g} must be in (0, 1)")
+    lo, hi = (math.radians(v) for v in EDGE_DIHEDRAL_RANGE_DEG)
+    if not (lo - 1e-12 <= spec.edge_dihedral_max_rad <= hi + 1e-12):
+        raise ConfigError(f"{source}: [planning] edge_dihedral_max_deg = {math.degrees(spec.edge_dihedral_max_rad):g} "
+                          f"must be in [{EDGE_DIHEDRAL_RANGE_DEG[0]:g}, {EDGE_DIHEDRAL_RANGE_DEG[1]:g}]")
+    if not (math.isfinite(spec.edge_min_length_mm) and spec.edge_min_length_mm > 0):
+        raise ConfigError(f"{source}: [planning] edge_min_length_mm = {spec.edge_min_length_mm:g} must be > 0")
     if spec.patches != "auto" and not (isinstance(spec.patches, int) and spec.patches >= 1):
         raise ConfigError(f"{source}: [planning] patches = {spec.patches!r} must be an integer >= 1 or \"auto\"")
     return spec

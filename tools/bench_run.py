@@ -1,7 +1,11 @@
 """Benchmark of the whole pipeline on the shipped scenes: film quality against the project's targets and
 wall time against the painted cycle time (target: the chair at least 10x faster than its cycle, 2 cores).
 
-    .venv/bin/python tools/bench_run.py [scene ...]      # default: panel seat chair
+    .venv/bin/python tools/bench_run.py [--edge-strokes on|off] [scene ...]   # default: panel seat chair corner
+
+Scenes with sharp external edges (opl.edges, the scene's [planning] edge_dihedral_max_deg) also get the
+film within the band of EDGE_BAND_MM beside those edges ("edge band"); --edge-strokes overrides the
+scenes' `edge_strokes` key, to compare the two.
 """
 
 from __future__ import annotations
@@ -14,20 +18,34 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 #: scene -> (tolerance the target is stated at, area fraction to reach)
-TARGETS = {"panel": (0.05, 0.99), "seat": (0.10, 0.95), "chair": (0.10, 0.90)}
+TARGETS = {"panel": (0.05, 0.99), "seat": (0.10, 0.95), "chair": (0.10, 0.90), "corner": (0.10, 0.90)}
+#: The edge band: painted faces whose centre lies within this of a sharp edge (about a footprint's width).
+EDGE_BAND_MM = 150.0
 
 
 def main(argv: list[str]) -> int:
     from opl.cli import _import_quietly
 
     _import_quietly("pybullet")
+    from opl.edges import faces_near_edges, sharp_edges
     from opl.pipeline import run_scene
     from opl.scene import load_scene
 
+    argv = list(argv)
+    edge_override = None
+    if "--edge-strokes" in argv:
+        i = argv.index("--edge-strokes")
+        if i + 1 >= len(argv) or argv[i + 1] not in ("on", "off"):
+            print("bench_run: --edge-strokes takes on or off", file=sys.stderr)
+            return 2
+        edge_override = argv[i + 1] == "on"
+        del argv[i:i + 2]
     names = argv or list(TARGETS)
-    rows = []
+    rows, bands = [], []
     for name in names:
         scene = load_scene(ROOT / "scenes" / f"{name}.toml")
+        if edge_override is not None:
+            scene = scene.with_planning(edge_strokes=edge_override)
         start = time.perf_counter()
         r = run_scene(scene, show_progress=False)
         wall = time.perf_counter() - start
@@ -35,6 +53,14 @@ def main(argv: list[str]) -> int:
         target = scene.coating.target_mm
         st = r.coating.statistics(r.plan.part.paint_mask, target_mm=target, tolerance_mm=tol * target)
         cycle = r.trajectory.duration_s
+        part = r.plan.part
+        edges = sharp_edges(part, None, scene.planning.edge_dihedral_max_rad, scene.planning.edge_min_length_mm)
+        band = faces_near_edges(part, edges, EDGE_BAND_MM)
+        if band.any():
+            bst = r.coating.statistics(band, target_mm=target, tolerance_mm=tol * target)
+            bands.append((name, scene.planning.edge_strokes, len(edges), bst.within_fraction, st.within_fraction,
+                          bst.mean_mm, bst.min_mm, bst.max_mm, r.plan.timings_s.get("edges", 0.0),
+                          sum(r.plan.timings_s.values())))
         rows.append((name, st.within_fraction, tol, goal, st.mean_mm, st.min_mm, st.max_mm,
                      r.coating.transfer_efficiency, len(r.joint_path.unreachable_strokes),
                      len(r.collisions.contacts), r.execution.max_tracking_error_mm, cycle, wall,
@@ -44,6 +70,13 @@ def main(argv: list[str]) -> int:
     for n, w, tol, goal, mean, lo, hi, te, un, co, tr, cycle, wall, _ in rows:
         print(f"{n:8} {w:8.1%} {tol:6.0%} {goal:6.0%} {mean:6.3f} {lo:6.3f} {hi:6.3f} {te:6.1%} {un:7d} {co:7d} "
               f"{tr:8.3f} {cycle:8.1f} {wall:7.1f} {cycle / wall:5.1f}x")
+    if bands:
+        print(f"\nedge band (painted faces within {EDGE_BAND_MM:g} mm of a sharp edge):")
+        print(f"{'scene':8} {'edges':>5} {'strokes':>7} {'band':>7} {'all':>7} {'mean':>6} {'min':>6} {'max':>6} "
+              f"{'edges_s':>7} {'plan_s':>6}")
+        for n, on, k, bw, aw, mean, lo, hi, es, ps in bands:
+            print(f"{n:8} {k:5d} {'on' if on else 'off':>7} {bw:7.1%} {aw:7.1%} {mean:6.3f} {lo:6.3f} {hi:6.3f} "
+                  f"{es:7.2f} {ps:6.2f}")
     print("\nwall time per stage (s):")
     for n, *_, stages in rows:
         print(f"  {n:8} " + ", ".join(f"{k} {v:.2f}" for k, v in stages.items()))

@@ -13,6 +13,8 @@
 - chair.obj: that cushion on four 40 x 40 mm legs, with a 40 mm backrest at the back (+x), as separate OBJ
   objects (face groups): cushion, backrest, leg_front_left, leg_front_right, leg_back_left,
   leg_back_right. Local frame: floor centre at the origin, front toward -x.
+- corner.obj: a closed 300 x 400 x 250 mm box (depth x, width y, height z), 20 mm grid, bottom centre at
+  the origin: sharp 90 deg external edges for the planner's edge strokes (scenes/corner.toml).
 
 The files are plain OBJ written with fixed precision, so the same code writes the same bytes.
 """
@@ -37,6 +39,7 @@ LEG_MM = 40.0
 LEG_HEIGHT_MM = 420.0
 BACKREST_THICKNESS_MM = 40.0
 BACKREST_HEIGHT_MM = 480.0  # above the cushion's bottom
+CORNER_BOX_MM = (300.0, 400.0, 250.0)  # depth x, width y, height z
 
 
 def grid(nu: int, nv: int) -> np.ndarray:
@@ -163,7 +166,10 @@ def main(argv=None) -> int:
     write_obj(out / "panel.obj", {"panel": panel()}, "flat 600 x 1000 mm panel, normal +z")
     write_obj(out / "seat.obj", {"cushion": cushion()}, "the paper's seat cushion, 500 x 400 mm, closed slab")
     write_obj(out / "chair.obj", chair(), "chair: cushion, backrest, four legs")
-    for name in ("panel.obj", "seat.obj", "chair.obj"):
+    dx, dy, dz = CORNER_BOX_MM
+    write_obj(out / "corner.obj", {"box": box([-dx / 2, -dy / 2, 0.0], [dx / 2, dy / 2, dz])},
+              "closed 300 x 400 x 250 mm box, bottom centre at the origin")
+    for name in ("panel.obj", "seat.obj", "chair.obj", "corner.obj"):
         p = out / name
         print(f"{p}: {p.stat().st_size / 1e6:.2f} MB")
     return 0
