@@ -429,6 +429,8 @@ class _SampleTree:
         self.sample_id = np.concatenate([order, np.full(pad, n)]).reshape(n_leaves, leaf_size)
         self.points = np.ascontiguousarray(samples.points_mm[idx].reshape(n_leaves, leaf_size, 3).transpose(0, 2, 1))
         self.normals = np.ascontiguousarray(samples.normals[idx].reshape(n_leaves, leaf_size, 3).transpose(0, 2, 1))
+        # n . s per leaf sample: the facing test and cos(eta) need only n . apex - n . s (rotation-invariant)
+        self.n_dot_p = np.einsum("lkj,lkj->lj", self.normals, self.points)
         self.leaf_size = leaf_size
         self.branching = branching
         levels = []
@@ -778,28 +780,42 @@ class _Engine:
     # ---- deposition --------------------------------------------------------------------------------
 
     def _deposit(self, pose: np.ndarray, leaf: np.ndarray) -> None:
-        """Add the film of the (pose, leaf) pairs: exact cull in the gun frame, then one deposition_rate
-        call on the surviving (pose, sample) pairs, each in its own gun frame (apex 0, identity frame)."""
+        """Add the film of the (pose, leaf) pairs: exact cull in the gun frame, then the deposition law on
+        the surviving (pose, sample) pairs, each in its own gun frame (apex 0, identity frame)."""
         tree = self.tree
-        frame_t = self.frames_t[pose]
-        local = np.matmul(frame_t, tree.points[leaf])  # (q, 3, L): x, y, axial rows
+        L = tree.leaf_size
+        local = np.matmul(self.frames_t[pose], tree.points[leaf])  # (q, 3, L): x, y, axial rows
         local -= self.apex_local[pose][:, :, None]
-        normal = np.matmul(frame_t, tree.normals[leaf])
+        # g = (apex - s) . n: > 0 iff the sample faces the gun; cos(eta) = g / |apex - s|
+        g = np.matmul(self.quad.apex_mm[pose][:, None, :], tree.normals[leaf]).reshape(-1, L)
+        g -= tree.n_dot_p[leaf]
         x, y, h = local[:, 0], local[:, 1], local[:, 2]
-        facing = x * normal[:, 0] + y * normal[:, 1] + h * normal[:, 2] < 0
-        q_idx, l_idx = np.nonzero((h > 0) & self._inside(x, y, h) & facing)
-        if len(q_idx) == 0:
+        hit = np.flatnonzero(((h > 1e-9) & (g > 0) & self._inside(x, y, h)).ravel())
+        if len(hit) == 0:
             return
-        pose_k = pose[q_idx]
-        sid = tree.sample_id[leaf[q_idx], l_idx]
-        rate = rate_in_gun_frame(self.gun, x[q_idx, l_idx], y[q_idx, l_idx], h[q_idx, l_idx],
-                                 normal[q_idx, 0, l_idx], normal[q_idx, 1, l_idx], normal[q_idx, 2, l_idx])
+        row = hit // L
+        pose_k = pose[row]
+        sid = tree.sample_id[leaf[row], hit - row * L]
+        rate = self._rate(x.ravel()[hit], y.ravel()[hit], h.ravel()[hit], g.ravel()[hit])
         if self.occluder is not None:
             ray = np.flatnonzero(self.needs_ray[sid] & (rate > 0))
             if len(ray):
                 visible = self._visible(pose_k[ray], sid[ray])
                 rate[ray[~visible]] = 0.0
-        self.film += np.bincount(sid, weights=rate * self.quad.weights_s[pose_k], minlength=len(self.film))
+        rate *= self.quad.weights_s[pose_k]
+        self.film += np.bincount(sid, weights=rate, minlength=len(self.film))
+
+    def _rate(self, x, y, h, g):
+        """`rate_in_gun_frame` for points in front of the gun (h > 0) and facing it (g = (apex - s) . n
+        > 0): q(x H / h, y H / h) (H / h)^2 cos(eta) / cos(theta) = q (H / h)^2 g / h (mm/s)."""
+        inv_h = 1.0 / h
+        scale = self.gun.standoff_mm * inv_h
+        q = self.gun.rate_plane(x * scale, y * scale)
+        q *= scale
+        q *= scale
+        q *= g
+        q *= inv_h
+        return q
 
     # ---- occlusion ---------------------------------------------------------------------------------
 
