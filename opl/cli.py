@@ -11,7 +11,14 @@ import importlib
 import os
 import sys
 
-from .errors import OplError
+# One BLAS thread unless the user says otherwise: OPL's matrices are small (the speed fit's least squares,
+# 3000 x 40 products), where OpenBLAS's threads cost more than they give (measured on the chair plan:
+# 8.1 s of CPU with threads, 5.1 s without, for the same wall time), and the other core is better spent
+# elsewhere. Set before numpy is imported.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+from .errors import OplError  # noqa: E402
 
 COMMANDS = ("spacing", "plan", "run", "play", "view", "corner")
 

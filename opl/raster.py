@@ -92,6 +92,7 @@ from .path_score import GScores, PlanFigures, cycle_time_s, g_scores, plan_figur
 from .segmentation import Patch
 from .spacing import SpacingResult
 
+_INTERVAL_FLOATS = 1_000_000  # floats per chunk of _line_intervals
 BAND_SAMPLES = 5  # lines sampled across each stroke's band of +-w/2
 MIN_STROKE_MM = 1.0
 #: The raster lattice (n - 1) w may fall short of the band it should span by this fraction of w in total
@@ -471,19 +472,32 @@ def plane_frames(patch: Patch, part: Part, projection: str) -> list[PlaneFrame]:
 # ----------------------------------------------------------------------------------- 2D raster lines
 
 
-def _line_intervals(tri_st: np.ndarray, t0: np.ndarray) -> list[np.ndarray]:
-    """For each line t = t0[j], the merged s-intervals (k, 2) where it crosses the triangles (m, 3, 2)."""
+def _line_intervals(tri_st: np.ndarray, t0: np.ndarray, chunk: int | None = None) -> list[np.ndarray]:
+    """For each line t = t0[j], the merged s-intervals (k, 2) where it crosses the triangles (m, 3, 2).
+    Vectorised over chunks of consecutive lines (`chunk` of them; default about _INTERVAL_FLOATS floats'
+    worth), each crossed only with the triangles whose t-range meets the chunk's: give lines that lie
+    close together consecutively."""
     s, t = tri_st[..., 0], tri_st[..., 1]  # (m, 3)
-    out = []
     s1, t1 = np.roll(s, -1, axis=1), np.roll(t, -1, axis=1)
-    for tj in np.atleast_1d(t0):
-        cross = ((t - tj) * (t1 - tj) <= 0) & (t != t1)
+    ds, dt, edge = s1 - s, t1 - t, t != t1
+    t_lo, t_hi = t.min(axis=1), t.max(axis=1)
+    t0 = np.atleast_1d(np.asarray(t0, dtype=float))
+    out = []
+    if chunk is None:
+        chunk = max(1, _INTERVAL_FLOATS // max(1, 3 * len(s)))
+    for a in range(0, len(t0), chunk):
+        tc = t0[a:a + chunk]
+        near = np.flatnonzero((t_hi >= tc.min()) & (t_lo <= tc.max()))  # the others cannot cross
+        ss, tt, tt1, dss, dtt, ee = s[near], t[near], t1[near], ds[near], dt[near], edge[near]
+        tj = tc[:, None, None]
+        cross = ((tt - tj) * (tt1 - tj) <= 0) & ee
         with np.errstate(divide="ignore", invalid="ignore"):
-            sx = s + (tj - t) * (s1 - s) / (t1 - t)
-        lo = np.where(cross, sx, np.inf).min(axis=1)
-        hi = np.where(cross, sx, -np.inf).max(axis=1)
+            sx = ss + (tj - tt) * dss / dtt
+        lo = np.where(cross, sx, np.inf).min(axis=2, initial=np.inf)
+        hi = np.where(cross, sx, -np.inf).max(axis=2, initial=-np.inf)
         ok = np.isfinite(lo) & np.isfinite(hi)
-        out.append(_merge(np.column_stack([lo[ok], hi[ok]]), 1e-6))
+        for r in range(len(lo)):
+            out.append(_merge(np.column_stack([lo[r][ok[r]], hi[r][ok[r]]]), 1e-6))
     return out
 
 
@@ -494,10 +508,9 @@ def _merge(iv: np.ndarray, gap: float) -> np.ndarray:
     iv = iv[np.argsort(iv[:, 0], kind="stable")]
     reach = np.maximum.accumulate(iv[:, 1])
     start = np.concatenate([[True], iv[1:, 0] > reach[:-1] + gap])
-    grp = np.cumsum(start) - 1
     lo = iv[start, 0]
-    hi = np.array([reach[grp == g].max() for g in range(grp[-1] + 1)])
-    return np.column_stack([lo, hi])
+    last = np.append(np.flatnonzero(start)[1:] - 1, len(iv) - 1)  # reach is non-decreasing: a group's max
+    return np.column_stack([lo, reach[last]])
 
 
 def _nearest_free(points: np.ndarray, seg: np.ndarray, free: np.ndarray) -> np.ndarray:
@@ -667,14 +680,19 @@ def raster_lines(tri_st: np.ndarray, seg_st: np.ndarray, free: np.ndarray, w: fl
     eps = 1e-6 * max(1.0, t_max - t_min)
     lines = []
     bridge = 2.0 * max(ext_along, 1.0)
-    for j, tj in enumerate(ts):
+    band = []
+    for tj in ts:
         b_lo, b_hi = tj - w / 2, tj + w / 2
         if b_hi < t_min:  # a line beyond the patch (margin at a free edge) serves the edge strip
             b_lo, b_hi = t_min, t_min + w / 2
         elif b_lo > t_max:
             b_lo, b_hi = t_max - w / 2, t_max
-        samples = np.clip(np.linspace(b_lo, b_hi, BAND_SAMPLES), t_min + eps, t_max - eps)
-        ivs = [iv for iv in _line_intervals(tri_st, samples) if len(iv)]
+        band.append(np.clip(np.linspace(b_lo, b_hi, BAND_SAMPLES), t_min + eps, t_max - eps))
+    # per line, its band samples and the line itself, crossed with the triangles near them at once
+    k = BAND_SAMPLES + 1
+    crossings = _line_intervals(tri_st, np.concatenate([np.append(b, tj) for b, tj in zip(band, ts)]), chunk=k)
+    for j, tj in enumerate(ts):
+        ivs = [iv for iv in crossings[j * k:j * k + BAND_SAMPLES] if len(iv)]
         if not ivs:
             continue
         merged = _merge(np.vstack(ivs), bridge)
@@ -683,7 +701,7 @@ def raster_lines(tri_st: np.ndarray, seg_st: np.ndarray, free: np.ndarray, w: fl
         kinds = _nearest_free(ends, seg_st, free).reshape(-1, 2)
         centre = None
         if not kinds.all() and t_min < tj < t_max:
-            centre = _line_intervals(tri_st, [tj])[0]
+            centre = crossings[j * k + BAND_SAMPLES]
         for (c0, c1), (f0, f1) in zip(merged, kinds):
             if centre is not None and len(centre) and not (f0 and f1):
                 # a shared end stops where the line itself meets the border, not at the band's farthest
@@ -1032,22 +1050,35 @@ def _fit(influence: np.ndarray, areas_mm2: np.ndarray, target_mm: float, speeds_
     u0 = 1.0 / v0
     if not used.any():
         return v0.copy()
+    # points no stroke reaches add a constant to every objective below: leave them out
+    reached = np.abs(rel).sum(axis=1) > 0
+    rel, area = np.ascontiguousarray(rel[reached]), area[reached]
+    rel_t = np.ascontiguousarray(rel.T)
     lo = 1.0 / np.minimum(fastest * v0, v_max_mm_s)
     hi = 1.0 / (slowest * v0)
     lo, hi = np.where(used, lo, u0), np.where(used, hi, u0)
     w = np.sqrt(area)
     ls = u0.copy()
     ls[used] = lsq_linear(rel[:, used] * w[:, None], w, bounds=(lo[used], hi[used]), method="bvls").x
+    total = float(area.sum())
+
     def within(u):
         return float(area[np.abs(rel @ u - 1.0) <= tolerance].sum())
 
-    def loss(u, half):
-        e = rel @ u - 1.0
-        excess = np.maximum(np.abs(e) - half, 0.0) / half
-        g = np.exp(-excess**2)
-        f = float(np.sum(area * (1.0 - g)))
-        de = area * g * 2.0 * excess / half * np.sign(e)
-        return f, rel.T @ de
+    def loss(u, half):  # the saturating loss and its gradient, with as few array passes as possible
+        e = rel @ u
+        e -= 1.0
+        excess = np.abs(e)
+        excess -= half
+        np.maximum(excess, 0.0, out=excess)
+        excess *= 1.0 / half
+        g = np.exp(-(excess * excess))
+        g *= area
+        f = total - float(g.sum())
+        g *= excess
+        g *= 2.0 / half
+        np.copysign(g, e, out=g)
+        return f, rel_t @ g
 
     best, best_in = u0, within(u0)
     starts = [(ls, FIT_SCHEDULE)] + ([(np.clip(u0, lo, hi), FIT_SCHEDULE)] if thorough else [])

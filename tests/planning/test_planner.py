@@ -130,12 +130,11 @@ def test_a_patch_the_nozzle_cannot_reach_is_skipped_and_reported():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name, patches, max_s", [("panel", (1, 1), 15), ("seat", (1, 1), 20), ("chair", (6, 6), 25)])
-def test_shipped_scenes(name, patches, max_s):
+@pytest.mark.parametrize("name, patches", [("panel", (1, 1)), ("seat", (1, 1)), ("chair", (6, 6))])
+def test_shipped_scenes(name, patches):  # speed is the planning bench's business (tools/bench_planning.py)
     pl = plan(load_scene(SCENES / f"{name}.toml"))
     assert patches[0] <= len(pl.patches) <= patches[1]
     assert not pl.skipped
-    assert sum(pl.timings_s.values()) < max_s
     for r in pl.rasters:
         assert r.best.coverage > 0.99
     kinds = {s.kind for s in pl.toolpath.segments}

@@ -1,5 +1,4 @@
 import os
-import time
 
 import numpy as np
 import pytest
@@ -36,17 +35,14 @@ def test_histogram_png(tmp_path):
     assert os.listdir(tmp_path) == ["hist.png"]
 
 
-def test_part_film_png_fast_for_50k_faces(tmp_path):
+def test_part_film_png_for_50k_faces(tmp_path):  # its speed: tools/bench_recording.py
     v, f = panel(160, 160)  # 50,562 faces
     assert len(f) > 50_000
     c = v[f].mean(axis=1)
     th = 0.05 * (1 + 0.4 * np.sin(c[:, 0] / 80) * np.cos(c[:, 1] / 60))
-    start = time.perf_counter()
     path = plot_part_film(v, f, th, 0.05, 0.1, tmp_path / "film.png")
-    elapsed = time.perf_counter() - start
     assert path.read_bytes()[:8] == PNG
     assert os.listdir(tmp_path) == ["film.png"]
-    assert elapsed < 10.0, f"{elapsed:.1f} s"  # about 2-3 s on 2 cores
 
 
 def test_part_film_views(tmp_path):
