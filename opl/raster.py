@@ -88,6 +88,7 @@ from .deposition import deposition_rate
 from .errors import PlanningError
 from .gun import GunModel
 from .part import Part
+from .rays import first_hits
 from .path_score import GScores, PlanFigures, cycle_time_s, g_scores, plan_figures, select
 from .segmentation import Patch
 from .spacing import SpacingResult
@@ -740,7 +741,7 @@ def _map_lines(lines: list[_Line2D], plane: PlaneFrame, theta: float, geom: _Pat
     top = float(hv.max()) + 10.0
     origins = plane.to3d(st, np.full(len(st), top))
     dirs = np.broadcast_to(-plane.normal, origins.shape)
-    hit, ray_idx, tri_idx = geom.sub.ray.intersects_location(origins, dirs, multiple_hits=False)
+    hit, ray_idx, tri_idx = first_hits(geom.sub, origins, dirs)
     surf = np.empty((len(st), 3))
     normal = np.empty((len(st), 3))
     got = np.zeros(len(st), dtype=bool)
@@ -863,11 +864,11 @@ def _blocked(mesh: trimesh.Trimesh, nozzle: np.ndarray, spray: np.ndarray, stand
     n = len(nozzle)
     bad = np.zeros(n, dtype=bool)
     back = -spray
-    hit, ri, ti = mesh.ray.intersects_location(nozzle, back, multiple_hits=False)
+    hit, ri, ti = first_hits(mesh, nozzle, back)
     if len(ri):
         inside = np.einsum("ij,ij->i", back[ri], np.asarray(mesh.face_normals)[ti]) > 0
         bad[ri[inside]] = True
-    hit, ri, ti = mesh.ray.intersects_location(nozzle, spray, multiple_hits=False)
+    hit, ri, ti = first_hits(mesh, nozzle, spray)
     if len(ri):
         d = np.linalg.norm(hit - nozzle[ri], axis=1)
         limit = np.full(len(ri), NOZZLE_CLEARANCE * standoff)
@@ -955,7 +956,7 @@ def _visible(mesh, apex: np.ndarray, pts: np.ndarray, nrm: np.ndarray, wet: np.n
         origin = pts[cols] + 0.5 * nrm[cols]
         ray = apex[min(c - 1, key + every // 2)] - origin
         dist = np.linalg.norm(ray, axis=1)
-        hit, ri, _ = mesh.ray.intersects_location(origin, ray / dist[:, None], multiple_hits=False)
+        hit, ri, _ = first_hits(mesh, origin, ray / dist[:, None])
         if len(ri):
             blocked = np.linalg.norm(hit - origin[ri], axis=1) < dist[ri] - 1.0
             vis[rows, cols[ri[blocked]]] = 0.0
@@ -1129,7 +1130,7 @@ def concave_edges(part: Part, patch: Patch) -> tuple[np.ndarray, np.ndarray, np.
     out -= np.einsum("ij,ij->i", out, n)[:, None] * n
     out /= np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-12)
     origin = mid + CORNER_LIFT_MM * (n - out)  # from just inside the edge: a wall may stand on it
-    hit, ri, ti = mesh.ray.intersects_location(origin, out, multiple_hits=False)
+    hit, ri, ti = first_hits(mesh, origin, out)
     keep = np.zeros(len(mid), dtype=bool)
     wall = np.zeros((len(mid), 3))
     if len(ri):
