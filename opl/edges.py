@@ -15,6 +15,10 @@ optimisation depends on the dihedral only (rounded to 1 deg, cached), so each ed
 section layout onto its own frame. The strokes run the edge's length plus `extend_mm` past each end (the
 footprint's half-length by default, as a raster runs past a free edge).
 
+Narrow faces. The corner model assumes both faces run on past the band; an edge where either adjacent
+patch reaches less than MIN_FACE_SPACINGS raster spacings from it (a strip narrower than the footprint:
+a 40 mm backrest top) is left to the rasters, whose strip rule and film-chosen tilts are made for it.
+
 Band (`EdgeSet.in_band`, `keep_out`). The two adjacent patches' raster strokes give way to the edge
 strokes: their samples aimed within raster_start - w/2 of the edge are cut (a line parallel to the edge
 then lies within w/2 of raster_start, a line across it ends where a parallel line's band would start).
@@ -42,6 +46,8 @@ STRAIGHT_RAD = math.radians(5.0)
 NORMAL_RAD = math.radians(10.0)
 #: A run's vertices stay within this of its chord (else it is split at the farthest one).
 STRAIGHT_MM = 5.0
+#: An edge is sprayed with edge strokes only where both adjacent patches reach this many spacings from it.
+MIN_FACE_SPACINGS = 1.0
 #: A face's raster line counts as parallel to an edge within this angle.
 PARALLEL_RAD = math.radians(15.0)
 #: An edge set's stroke (or a trimmed raster piece) is kept only where it is aimed within this fraction of
@@ -69,6 +75,13 @@ class SharpEdge:
     @property
     def direction(self) -> np.ndarray:
         return (self.end_mm - self.start_mm) / self.length_mm
+
+    def in_face(self, face: int) -> np.ndarray:
+        """(3,) unit direction in side 1 or 2, normal to the edge, away from it (into that face)."""
+        n, other = (self.normal_1, self.normal_2) if face == 1 else (self.normal_2, self.normal_1)
+        t = np.cross(n, self.direction)
+        t /= np.linalg.norm(t)
+        return -t if t @ other > 0 else t
 
     def as_dict(self) -> dict:
         return {"start_mm": self.start_mm.round(3).tolist(), "end_mm": self.end_mm.round(3).tolist(),
@@ -235,10 +248,6 @@ class EdgeSet:
         """Raster samples aimed closer to the edge than this are cut."""
         return self.raster_start_mm - 0.5 * self.spacing_mm
 
-    def in_face(self, face: int) -> np.ndarray:
-        """(3,) world direction in face 1 or 2 away from the edge."""
-        return self.frame @ self.corner.face_axes(face)[0]
-
     def coordinates(self, points_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(along (n,), distance (n,)): position along the edge from its start and distance from its line."""
         rel = np.asarray(points_mm, dtype=float) - self.edge.start_mm
@@ -297,7 +306,7 @@ def edge_stroke_set(edge: SharpEdge, gun: GunModel, standoff_mm: float, target_m
 def parallel_line_mm(es: EdgeSet, face: int, strokes) -> float | None:
     """The distance from the edge of the nearest raster stroke on face `face` that runs parallel to the
     edge alongside it, just past the cut (within one spacing), or None."""
-    t = es.in_face(face)
+    t = es.edge.in_face(face)
     best = None
     for s in strokes:
         if s.kind != "raster" or abs(s.direction @ es.edge.direction) < math.cos(PARALLEL_RAD):
@@ -313,6 +322,17 @@ def parallel_line_mm(es: EdgeSet, face: int, strokes) -> float | None:
         if es.cut_mm - 1.0 <= u <= es.raster_start_mm + es.spacing_mm and (best is None or u < best):
             best = u
     return best
+
+
+def face_extent_mm(part: Part, faces: np.ndarray, edge: SharpEdge, face: int) -> float:
+    """How far the given faces (a patch on side `face`) reach from the edge into that side, alongside the
+    edge: the largest in-face distance of their centres (0 when none lies beside the edge)."""
+    rel = part.face_centers_mm[faces] - edge.start_mm
+    along = rel @ edge.direction
+    beside = (along >= 0.0) & (along <= edge.length_mm)
+    if not beside.any():
+        return 0.0
+    return float(max(0.0, (rel[beside] @ edge.in_face(face)).max()))
 
 
 def keep_out(strokes, sets, min_piece_mm: float, surface: cKDTree, near_mm: float) -> list[Stroke]:

@@ -47,7 +47,8 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation, Slerp
 
 
-from .edges import SharpEdge, edge_stroke_set, keep_out, on_surface, parallel_line_mm, sharp_edges, zigzag
+from .edges import (MIN_FACE_SPACINGS, SharpEdge, edge_stroke_set, face_extent_mm, keep_out, on_surface,
+                    parallel_line_mm, sharp_edges, zigzag)
 from .errors import ConfigError, OplError, PlanningError
 from .part import Part, load_part
 from .raster import (TILTS_RAD, Candidate, PatchRaster, RasterOptions, Stroke, connections, corner_stroke,
@@ -478,18 +479,19 @@ def _with_corner_strokes(rasters: tuple[PatchRaster, ...], part: Part, tree, sce
 @dataclass(frozen=True)
 class EdgePlan:
     """The edge strokes laid at one sharp edge (opl.edges): the edge, the set's raster_start_mm, the patch
-    the strokes were added to (-1: none), and how many of the set's strokes were kept (aimed at the
-    painted surface and clear of the part) of how many."""
+    the strokes were added to (-1: none), how many of the set's strokes were kept (aimed at the painted
+    surface and clear of the part) of how many, and why none were laid ("" when some were)."""
 
     edge: SharpEdge
     raster_start_mm: float
     patch: int
     strokes: int
     of: int
+    skipped: str = ""
 
     def as_dict(self) -> dict:
         return self.edge.as_dict() | {"raster_start_mm": self.raster_start_mm, "patch": self.patch,
-                                      "strokes": self.strokes, "of": self.of}
+                                      "strokes": self.strokes, "of": self.of, "skipped": self.skipped}
 
 
 def _with_edge_strokes(rasters: tuple[PatchRaster, ...], part: Part, labels: np.ndarray, tree, scene: Scene,
@@ -499,23 +501,32 @@ def _with_edge_strokes(rasters: tuple[PatchRaster, ...], part: Part, labels: np.
     meet a raster line parallel to the edge just past it, the strokes aimed at the painted surface and
     clear of the part kept, zigzagged across the edge and added to the larger adjacent patch that still
     has strokes, at the start or the end of its strokes (whichever is nearer). A patch left with no
-    stroke is dropped (the edge strokes paint it)."""
+    stroke is dropped (the edge strokes paint it). An edge beside a patch that reaches under
+    MIN_FACE_SPACINGS spacings from it is left to the rasters (opl.edges)."""
     p = scene.planning
     edges = sharp_edges(part, labels, p.edge_dihedral_max_rad, p.edge_min_length_mm)
     if not edges:
         return rasters, ()
     w, v = spacing.w_mm, spacing.v_mm_s
-    sets = [edge_stroke_set(e, scene.gun, scene.standoff_mm, scene.coating.target_mm, w, v,
-                            p.edge_overspray_along_mm, p.seed) for e in edges]
+    index = {r.patch.index: i for i, r in enumerate(rasters)}
+    sets, report = [], []
+    for e in edges:
+        reach = [face_extent_mm(part, rasters[index[q]].patch.faces, e, f) if q in index else 0.0
+                 for f, q in zip((1, 2), e.patches)]
+        if min(reach) < MIN_FACE_SPACINGS * w:
+            report.append(EdgePlan(e, math.nan, -1, 0, 0,
+                                   f"a side reaches {min(reach):.0f} mm from the edge, under {MIN_FACE_SPACINGS:g} "
+                                   f"spacing ({w:.0f} mm): left to the rasters"))
+            continue
+        sets.append(edge_stroke_set(e, scene.gun, scene.standoff_mm, scene.coating.target_mm, w, v,
+                                    p.edge_overspray_along_mm, p.seed))
     painted = cKDTree(part.face_centers_mm[part.paint_mask])
     near = ON_SURFACE_SPACINGS * w
-    index = {r.patch.index: i for i, r in enumerate(rasters)}
     strokes = {r.patch.index: list(r.best.strokes) for r in rasters}
     for pid in strokes:
         mine = [es for es in sets if pid in es.edge.patches]
         strokes[pid] = keep_out(strokes[pid], mine, 2.0 * scene.gun.half_length_mm, painted, near)
     extra: dict[int, list[Stroke]] = {}
-    report = []
     for es in sets:
         for face, pid in zip((1, 2), es.edge.patches):
             es = es.meeting(face, parallel_line_mm(es, face, strokes.get(pid, [])))

@@ -20,7 +20,7 @@ def minimal(**tables):
     return data
 
 
-@pytest.mark.parametrize("name", ["panel", "seat", "chair"])
+@pytest.mark.parametrize("name", ["panel", "seat", "chair", "corner"])
 def test_shipped_scenes_load_with_defaults(name):
     s = load_scene(SCENES / f"{name}.toml")
     assert s.name == name and s.source == f"{name}.toml"
@@ -69,12 +69,35 @@ def test_defaults_filled_in():
         (minimal(gun={"model": "parabolic", "preset": "gasparetto2010"}), "does not match preset"),
         (minimal(gun={"model": "elliptical_beta", "standoff_mm": 200}), "[gun] qu_mm_s: required key is missing"),
         (minimal(gun={"preset": "gasparetto2010", "b1": 0.5}), "[gun] b1 = 0.5 must be >= 1"),
+        (minimal(planning={"edge_strokes": "yes"}), "seat.toml: [planning] edge_strokes = 'yes' must be true or false"),
+        (minimal(planning={"edge_dihedral_max_deg": 170}), "seat.toml: [planning] edge_dihedral_max_deg = 170 must be <= 150"),
+        (minimal(planning={"edge_dihedral_max_deg": 45.5}), "seat.toml: [planning] edge_dihedral_max_deg = 45.5 must be >= 60"),
+        (minimal(planning={"edge_dihedral_max_deg": "sharp"}), "[planning] edge_dihedral_max_deg = 'sharp' must be a number"),
+        (minimal(planning={"edge_min_length_mm": 0}), "seat.toml: [planning] edge_min_length_mm = 0 must be > 0"),
+        (minimal(planning={"edge_min_length_mm": float("inf")}), "[planning] edge_min_length_mm = inf must be finite"),
     ],
 )
 def test_errors_name_file_table_key(data, message):
     with pytest.raises(ConfigError) as exc:
         parse_scene(data, "seat.toml", "/tmp")
     assert message in str(exc.value)
+    assert "\n" not in str(exc.value)
+
+
+def test_edge_keys_defaults_and_values():
+    d = parse_scene(minimal(), "m.toml", "/tmp").planning
+    assert d.edge_strokes is False and d.edge_dihedral_max_rad == pytest.approx(math.radians(150.0))
+    assert d.edge_min_length_mm == 100.0
+    s = parse_scene(minimal(planning={"edge_strokes": True, "edge_dihedral_max_deg": 60, "edge_min_length_mm": 50.5}),
+                    "m.toml", "/tmp").planning
+    assert s.edge_strokes is True and s.edge_dihedral_max_rad == pytest.approx(math.pi / 3)
+    assert s.edge_min_length_mm == 50.5
+    assert load_scene(SCENES / "corner.toml").planning.edge_strokes is True
+    base = parse_scene(minimal(), "m.toml", "/tmp")
+    with pytest.raises(ConfigError, match=r"m.toml: \[planning\] edge_dihedral_max_deg = 170 must be in \[60, 150\]"):
+        base.with_planning(edge_dihedral_max_rad=math.radians(170.0))
+    with pytest.raises(ConfigError, match=r"edge_min_length_mm = -1 must be > 0"):
+        base.with_planning(edge_min_length_mm=-1.0)
 
 
 def test_unknown_key_lists_known_keys():
