@@ -91,6 +91,8 @@ HULL_TOLERANCE = 1e-9
 _FLOATS_PER_PAIR = 40
 #: Candidate pairs per deposition batch (arrays of this length stay in the CPU cache; measured best).
 _BATCH_PAIRS = 32768
+#: Key poses whose visibility is cached at once (rows of samples + 1 int32; fewer when max_floats is small).
+_CACHE_SLOTS = 48
 
 OCCLUSION_BACKENDS = ("auto", "embree", "trimesh", "pybullet")
 
@@ -310,14 +312,16 @@ def spray_quadrature(gun: GunModel, record: SprayRecord, step_fraction: float | 
     sprayed = np.flatnonzero(on[:-1] & (dt > 0))
     if len(sprayed) == 0:
         return empty
-    frames_in = record.frames
-    # rotation over each interval (zero where the frame is unchanged: no scipy work there)
+    # the frames at both ends of each sprayed interval, orthonormalised where they are not to 1e-12
+    at_end = np.zeros(len(t), dtype=bool)
+    at_end[sprayed] = at_end[sprayed + 1] = True
+    frames_in = _orthonormal(record.frames, np.flatnonzero(at_end))
+    # rotation over each interval (zero where the frame is unchanged)
     turning = np.flatnonzero(np.any(frames_in[sprayed] != frames_in[sprayed + 1], axis=(1, 2)))
     rel = np.zeros((len(sprayed), 3))
-    rot = Rotation.from_matrix(frames_in)
     if len(turning):
         a = sprayed[turning]
-        rel[turning] = (rot[a].inv() * rot[a + 1]).as_rotvec()
+        rel[turning] = _log_rotation(np.matmul(frames_in[a].transpose(0, 2, 1), frames_in[a + 1]))
     dp = p[sprayed + 1] - p[sprayed]
     motion = np.linalg.norm(dp, axis=1) + np.linalg.norm(rel, axis=1) * _footprint_reach_mm(gun)
     n_sub = np.maximum(1, np.ceil(motion / step * (1.0 - 1e-12))).astype(np.int64)
@@ -328,14 +332,13 @@ def spray_quadrature(gun: GunModel, record: SprayRecord, step_fraction: float | 
     u = (np.arange(len(interval)) - first[interval] + 0.5) / n_sub[interval]
     src = sprayed[interval]
     e_pos = p[src] + u[:, None] * dp[interval]
-    # frames: the record's own (orthonormalised) where the frame holds still, slerped where it turns
-    e_rot = rot[sprayed].as_matrix()[interval]
+    # frames: the record's own where the frame holds still, slerped (R_a exp(u log(R_a^T R_b))) where it turns
+    e_rot = frames_in[src]
     turns = np.zeros(len(sprayed), dtype=bool)
     turns[turning] = True
     moving = np.flatnonzero(turns[interval])
     if len(moving):
-        step_rot = Rotation.from_rotvec(u[moving, None] * rel[interval[moving]])
-        e_rot[moving] = (rot[src[moving]] * step_rot).as_matrix()
+        e_rot[moving] = np.matmul(e_rot[moving], _exp_rotation(u[moving, None] * rel[interval[moving]]))
     e_w = dt[src] / n_sub[interval]
     e_motion = motion[interval] / n_sub[interval]
     # painted runs: consecutive sprayed intervals
@@ -348,13 +351,15 @@ def spray_quadrature(gun: GunModel, record: SprayRecord, step_fraction: float | 
     c_start = c_end - e_motion
     run_change = np.flatnonzero(np.diff(e_run)) + 1
     run_end = np.append(run_change, len(e_run))[np.searchsorted(run_change, np.arange(len(e_run)), side="right")]
-    starts = []
-    i, total = 0, len(e_run)
+    total = len(e_run)
     slack = 1e-9 * step
+    reach = np.searchsorted(c_end, c_start + step + slack, side="right")
+    nxt = np.minimum(np.maximum(reach, np.arange(1, total + 1)), run_end).tolist()
+    starts = []
+    i = 0
     while i < total:
         starts.append(i)
-        j = int(np.searchsorted(c_end, c_start[i] + step + slack, side="right"))
-        i = min(max(j, i + 1), int(run_end[i]))
+        i = nxt[i]
     starts = np.asarray(starts, dtype=np.int64)
 
     w = np.add.reduceat(e_w, starts)
@@ -369,11 +374,72 @@ def spray_quadrature(gun: GunModel, record: SprayRecord, step_fraction: float | 
 
 
 def _nearest_rotation(m: np.ndarray) -> np.ndarray:
-    """Nearest rotation (Frobenius) to each of (m, 3, 3) matrices: the polar factor."""
-    u, _, vt = np.linalg.svd(m)
-    d = np.sign(np.linalg.det(u @ vt))
-    u[:, :, 2] *= d[:, None]
-    return u @ vt
+    """Nearest rotation (Frobenius) to each of (m, 3, 3) matrices: the polar factor, by Newton's iteration
+    X <- (X + X^-T) / 2 (quadratic convergence; the means of nearby rotations start within 1e-3 of it),
+    with an SVD for any matrix it leaves unconverged."""
+    x = np.array(m, dtype=float)
+    done = np.zeros(len(x), dtype=bool)
+    for _ in range(8):
+        c0, c1, c2 = x[:, :, 0], x[:, :, 1], x[:, :, 2]
+        cof = np.stack([np.cross(c1, c2), np.cross(c2, c0), np.cross(c0, c1)], axis=2)  # det(X) X^-T
+        det = np.einsum("ki,ki->k", c0, cof[:, :, 0])
+        ok = det > 0
+        nxt = 0.5 * (x + cof / np.where(ok, det, 1.0)[:, None, None])
+        change = np.abs(nxt - x).max(axis=(1, 2))
+        x = np.where(ok[:, None, None], nxt, x)
+        done = ok & (change <= 1e-15)
+        if done.all():
+            break
+    bad = np.flatnonzero(~done)
+    if len(bad):
+        u, _, vt = np.linalg.svd(np.asarray(m, dtype=float)[bad])
+        d = np.sign(np.linalg.det(u @ vt))
+        u[:, :, 2] *= d[:, None]
+        x[bad] = u @ vt
+    return x
+
+
+def _orthonormal(frames: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """The frames (k, 3, 3), with those at `index` replaced by their nearest rotations (scipy) where
+    |R^T R - I| > 1e-12; the others as given."""
+    f = frames[index]
+    c = [f[:, :, j] for j in range(3)]
+    err = np.zeros(len(index))
+    for i in range(3):
+        for j in range(i, 3):
+            dot = np.einsum("ki,ki->k", c[i], c[j])
+            err = np.maximum(err, np.abs(dot - 1.0) if i == j else np.abs(dot))
+    bad = index[err > 1e-12]
+    if len(bad) == 0:
+        return frames
+    frames = frames.copy()
+    frames[bad] = Rotation.from_matrix(frames[bad]).as_matrix()
+    return frames
+
+
+def _log_rotation(r: np.ndarray) -> np.ndarray:
+    """Rotation vectors (k, 3) of rotation matrices (k, 3, 3): angle atan2(|w|, (tr - 1) / 2) about w, the
+    axial vector of the skew part (accurate for small angles); scipy near pi, where w vanishes."""
+    w = 0.5 * np.stack([r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]], axis=1)
+    sin = np.linalg.norm(w, axis=1)
+    cos = 0.5 * (r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2] - 1.0)
+    angle = np.arctan2(sin, cos)
+    out = w * np.where(sin > 0, angle / np.where(sin > 0, sin, 1.0), 1.0)[:, None]
+    wide = np.flatnonzero(angle > 3.0)
+    if len(wide):
+        out[wide] = Rotation.from_matrix(r[wide]).as_rotvec()
+    return out
+
+
+def _exp_rotation(v: np.ndarray) -> np.ndarray:
+    """Rotation matrices (k, 3, 3) of rotation vectors (k, 3): I + sin(t)/t V + (1 - cos(t))/t^2 V^2."""
+    t = np.linalg.norm(v, axis=1)
+    a = np.sinc(t / np.pi)  # sin(t) / t
+    b = 0.5 * np.sinc(t / (2 * np.pi)) ** 2  # (1 - cos(t)) / t^2 = 2 sin(t/2)^2 / t^2
+    k = np.zeros((len(v), 3, 3))
+    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+    return np.eye(3) + a[:, None, None] * k + b[:, None, None] * np.matmul(k, k)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -679,6 +745,15 @@ class _Engine:
         run_last = np.minimum.accumulate(np.where(last, np.arange(m), m)[::-1])[::-1]
         self.key0 = run_start + ((np.arange(m) - run_start) // occlusion_stride) * occlusion_stride
         self.key1 = np.minimum(self.key0 + occlusion_stride, run_last)
+        # key-pose visibility cache: a ring of int32 rows, one per key pose in use (0 unknown, 1 visible,
+        # 2 hidden), indexed by the key's ordinal mod the slot count; batches walk the poses in order
+        keys = np.unique(np.concatenate([self.key0, self.key1]))
+        self.kid0 = np.searchsorted(keys, self.key0)
+        self.kid1 = np.searchsorted(keys, self.key1)
+        n1 = samples.count + 1
+        slots = min(_CACHE_SLOTS, int(max_floats) // (2 * n1)) if occluder is not None and occlusion_stride > 1 else 0
+        self.cache = np.zeros((slots, n1), dtype=np.int32) if slots >= 2 else None
+        self.cache_owner = np.full(max(slots, 0), -1, dtype=np.int64)
         # culling groups: GROUP_SIZE consecutive poses of one run, walked together down the tree
         self.group_size = GROUP_SIZE
         starts = np.flatnonzero(first | ((np.arange(m) - run_start) % GROUP_SIZE == 0))
@@ -827,15 +902,48 @@ class _Engine:
         """Visibility of (pose, sample) pairs from the key poses around each pose (module docstring)."""
         if self.stride == 1:
             return self._cast(pose, sid)
-        n1 = np.int64(self.samples.count + 1)
         k0, k1 = self.key0[pose], self.key1[pose]
-        codes, inverse = np.unique(np.concatenate([k0 * n1 + sid, k1 * n1 + sid]), return_inverse=True)
-        key_vis = self._cast(codes // n1, codes % n1)
-        v0, v1 = key_vis[inverse[: len(pose)]], key_vis[inverse[len(pose) :]]
-        differ = np.flatnonzero(v0 != v1)
+        v0, v1 = self._key_visible(pose, sid)
+        at_key1 = pose == k1
+        v0[at_key1] = v1[at_key1]
+        differ = np.flatnonzero((v0 != v1) & (pose != k0))  # a shadow edge passes: cast the pose itself
         if len(differ):
             v0[differ] = self._cast(pose[differ], sid[differ])
         return v0
+
+    def _key_visible(self, pose: np.ndarray, sid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Visibility of the samples from the key poses before and after each pose, each (key pose,
+        sample) cast once while its key pose is in the cache."""
+        q = len(pose)
+        o0, o1 = self.kid0[pose], self.kid1[pose]
+        lo, hi = int(o0.min()), int(o1.max())
+        cache = self.cache
+        if cache is None or hi - lo + 1 > len(cache):  # no room: dedupe this batch alone
+            n1 = np.int64(self.samples.count + 1)
+            codes, inverse = np.unique(np.concatenate([self.key0[pose] * n1 + sid, self.key1[pose] * n1 + sid]),
+                                       return_inverse=True)
+            key_vis = self._cast(codes // n1, codes % n1)
+            return key_vis[inverse[:q]], key_vis[inverse[q:]]
+        slots, n1 = cache.shape
+        for o in range(lo, hi + 1):
+            if self.cache_owner[o % slots] != o:
+                cache[o % slots] = 0
+                self.cache_owner[o % slots] = o
+        flat = np.concatenate([(o0 % slots) * n1 + sid, (o1 % slots) * n1 + sid])
+        state = cache.reshape(-1)
+        v = state[flat]
+        unknown = np.flatnonzero(v == 0)
+        if len(unknown):
+            # claim each unknown entry with a distinct tag; the positions whose tag survived are one per entry
+            where = flat[unknown]
+            tag = -1 - np.arange(len(unknown), dtype=np.int32)
+            state[where] = tag
+            first = unknown[state[where] == tag]
+            row = np.where(first < q, first, first - q)
+            key_pose = np.where(first < q, self.key0[pose[row]], self.key1[pose[row]])
+            state[flat[first]] = np.where(self._cast(key_pose, sid[row]), 1, 2)
+            v = state[flat]
+        return v[:q] == 1, v[q:] == 1
 
     def run(self, progress: Progress | None, group_chunk: int, cuts: np.ndarray | None = None) -> list[np.ndarray]:
         """Deposit every group of poses in order; returns the film after each group count in `cuts`."""
