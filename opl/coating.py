@@ -495,8 +495,11 @@ class _SampleTree:
         self.sample_id = np.concatenate([order, np.full(pad, n)]).reshape(n_leaves, leaf_size)
         self.points = np.ascontiguousarray(samples.points_mm[idx].reshape(n_leaves, leaf_size, 3).transpose(0, 2, 1))
         self.normals = np.ascontiguousarray(samples.normals[idx].reshape(n_leaves, leaf_size, 3).transpose(0, 2, 1))
-        # n . s per leaf sample: the facing test and cos(eta) need only n . apex - n . s (rotation-invariant)
-        self.n_dot_p = np.einsum("lkj,lkj->lj", self.normals, self.points)
+        # per leaf sample, the operand of the exact test's one matrix product (_Engine.pose_rows): the point,
+        # 1, the normal and n . s (facing and cos(eta) need only (apex - s) . n, which is rotation-invariant)
+        n_dot_p = np.einsum("lkj,lkj->lj", self.normals, self.points)
+        self.operand = np.ascontiguousarray(np.concatenate(
+            [self.points, np.ones((n_leaves, 1, leaf_size)), self.normals, n_dot_p[:, None, :]], axis=1))
         self.leaf_size = leaf_size
         self.branching = branching
         levels = []
@@ -722,8 +725,16 @@ class _Engine:
         self.ta, self.tb, self.elliptic = _cone_tans(gun)
         self.apex = np.ascontiguousarray(quad.apex_mm.T)
         self.f = np.ascontiguousarray(quad.frames.reshape(-1, 9).T)
-        self.apex_local = np.einsum("mi,mij->mj", quad.apex_mm, quad.frames)  # apex in its own frame
-        self.frames_t = np.ascontiguousarray(quad.frames.transpose(0, 2, 1))
+        # per pose, rows giving x, y, h (gun frame) and g = (apex - s) . n from the leaf operand
+        # (point, 1, normal, n . s): [F^T, -F^T apex, 0] and [0, 0, apex, -1]
+        m = quad.count
+        rows = np.zeros((m, 4, 8))
+        rows[:, :3, :3] = quad.frames.transpose(0, 2, 1)
+        rows[:, :3, 3] = -np.einsum("mi,mij->mj", quad.apex_mm, quad.frames)
+        rows[:, 3, 4:7] = quad.apex_mm
+        rows[:, 3, 7] = -1.0
+        self.pose_rows = rows
+        self.beta = isinstance(gun, EllipticalBetaGun)
         self.occluder = occluder
         needs = np.zeros(samples.count + 1, dtype=bool)  # per sample (+ dummy): needs ray casts
         if occluder is not None:
@@ -818,39 +829,47 @@ class _Engine:
 
     def _leaf_pairs(self, groups: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
         """(pose, leaf) pairs that survive the tree walk for the given pose groups, in slices of at most
-        batch_pairs / L pairs. The walk runs per group (its middle pose, the sphere grown by the group's
-        spread) down to the leaves, then per pose on the leaves; the groups are split in halves while a
-        level would hold more than max_pairs / L pairs."""
-        b = self.tree.branching
-        limit = max(1, self.max_pairs // self.tree.leaf_size)
-        batch = max(1, self.batch_pairs // self.tree.leaf_size)
+        batch_pairs / L pairs, in group order. The walk runs per group (its middle pose, the sphere grown
+        by the group's spread) down to the leaves, then per pose on the leaves; a level whose expansion would
+        hold more than max_pairs / L pairs is expanded in halves."""
         top = len(self.tree.levels[0].radius)
-        group = np.repeat(groups, top)
-        node = np.tile(np.arange(top), len(groups))
-        for depth, level in enumerate(self.tree.levels):
-            keep = self._node_test(
-                level, self.group_mid[group], node, self.group_shift[group], self.group_turn[group]
-            )
-            group, node = group[keep], node[keep]
-            size = len(node) * (self.group_size if depth + 1 == len(self.tree.levels) else b)
-            if size > limit and len(groups) > 1:
-                half = len(groups) // 2
-                return self._leaf_pairs(groups[:half]) + self._leaf_pairs(groups[half:])
-            if depth + 1 == len(self.tree.levels):
-                break
-            count = len(self.tree.levels[depth + 1].radius)
+        out: list[tuple[np.ndarray, np.ndarray]] = []
+        self._descend(0, np.repeat(groups, top), np.tile(np.arange(top), len(groups)), out)
+        return out
+
+    def _descend(self, depth: int, group: np.ndarray, node: np.ndarray, out: list) -> None:
+        """Test the (group, node) pairs at `depth` and expand the survivors (module docstring)."""
+        levels = self.tree.levels
+        keep = self._node_test(levels[depth], self.group_mid[group], node, self.group_shift[group],
+                               self.group_turn[group])
+        group, node = group[keep], node[keep]
+        self._expand(depth, group, node, out)
+
+    def _expand(self, depth: int, group: np.ndarray, node: np.ndarray, out: list) -> None:
+        levels = self.tree.levels
+        last = depth + 1 == len(levels)
+        limit = max(1, self.max_pairs // self.tree.leaf_size)
+        if len(node) > 1 and len(node) * (self.group_size if last else self.tree.branching) > limit:
+            half = len(node) // 2
+            self._expand(depth, group[:half], node[:half], out)
+            self._expand(depth, group[half:], node[half:], out)
+            return
+        if not last:
+            b = self.tree.branching
             child = (node[:, None] * b + np.arange(b)).ravel()
             group = np.repeat(group, b)
-            ok = child < count
-            group, node = group[ok], child[ok]
+            ok = child < len(levels[depth + 1].radius)
+            self._descend(depth + 1, group[ok], child[ok], out)
+            return
         # per pose on the leaves
         counts = self.group_stop[group] - self.group_start[group]
         first = np.cumsum(counts) - counts
         pose = np.repeat(self.group_start[group] - first, counts) + np.arange(counts.sum())
         leaf = np.repeat(node, counts)
-        keep = self._node_test(self.tree.levels[-1], pose, leaf)
+        keep = self._node_test(levels[-1], pose, leaf)
         pose, leaf = pose[keep], leaf[keep]
-        return [(pose[a : a + batch], leaf[a : a + batch]) for a in range(0, len(leaf), batch)]
+        batch = max(1, self.batch_pairs // self.tree.leaf_size)
+        out.extend((pose[a : a + batch], leaf[a : a + batch]) for a in range(0, len(leaf), batch))
 
     # ---- deposition --------------------------------------------------------------------------------
 
@@ -859,19 +878,18 @@ class _Engine:
         the surviving (pose, sample) pairs, each in its own gun frame (apex 0, identity frame)."""
         tree = self.tree
         L = tree.leaf_size
-        local = np.matmul(self.frames_t[pose], tree.points[leaf])  # (q, 3, L): x, y, axial rows
-        local -= self.apex_local[pose][:, :, None]
-        # g = (apex - s) . n: > 0 iff the sample faces the gun; cos(eta) = g / |apex - s|
-        g = np.matmul(self.quad.apex_mm[pose][:, None, :], tree.normals[leaf]).reshape(-1, L)
-        g -= tree.n_dot_p[leaf]
-        x, y, h = local[:, 0], local[:, 1], local[:, 2]
+        res = np.matmul(self.pose_rows[pose], tree.operand[leaf])  # (q, 4, L): x, y, h, g = (apex - s) . n
+        x, y, h, g = res[:, 0], res[:, 1], res[:, 2], res[:, 3]
         hit = np.flatnonzero(((h > 1e-9) & (g > 0) & self._inside(x, y, h)).ravel())
         if len(hit) == 0:
             return
         row = hit // L
+        col = hit - row * L
         pose_k = pose[row]
-        sid = tree.sample_id[leaf[row], hit - row * L]
-        rate = self._rate(x.ravel()[hit], y.ravel()[hit], h.ravel()[hit], g.ravel()[hit])
+        sid = tree.sample_id[leaf[row], col]
+        at = row * (4 * L) + col
+        flat = res.reshape(-1)
+        rate = self._rate(flat[at], flat[at + L], flat[at + 2 * L], flat[at + 3 * L])
         if self.occluder is not None:
             ray = np.flatnonzero(self.needs_ray[sid] & (rate > 0))
             if len(ray):
@@ -883,11 +901,38 @@ class _Engine:
     def _rate(self, x, y, h, g):
         """`rate_in_gun_frame` for points in front of the gun (h > 0) and facing it (g = (apex - s) . n
         > 0): q(x H / h, y H / h) (H / h)^2 cos(eta) / cos(theta) = q (H / h)^2 g / h (mm/s)."""
+        gun = self.gun
         inv_h = 1.0 / h
-        scale = self.gun.standoff_mm * inv_h
-        q = self.gun.rate_plane(x * scale, y * scale)
-        q *= scale
-        q *= scale
+        if self.beta:  # the double-beta footprint, inlined (EllipticalBetaGun.rate_plane)
+            u = x * inv_h
+            u *= gun.standoff_mm / gun.a_mm
+            s = u * u
+            np.subtract(1.0, s, out=s)
+            v = y * inv_h
+            v *= gun.standoff_mm / gun.b_mm
+            v *= v
+            inside = s > 0
+            out = ~inside
+            if out.any():
+                s[out] = 1.0
+                v[out] = 2.0
+            v /= s
+            np.subtract(1.0, v, out=v)  # t = 1 - y^2 / (b^2 s)
+            inside &= v > 0
+            outside = None if inside.all() else ~inside
+            if outside is not None:
+                v[outside] = 1.0
+            q = s ** (gun.b1 - 1.0)
+            q *= v ** (gun.b2 - 1.0)
+            q *= gun.qu_mm_s * gun.standoff_mm**2
+            if outside is not None:
+                q[outside] = 0.0
+        else:
+            scale = gun.standoff_mm * inv_h
+            q = gun.rate_plane(x * scale, y * scale)
+            q *= gun.standoff_mm**2
+        q *= inv_h
+        q *= inv_h
         q *= g
         q *= inv_h
         return q
