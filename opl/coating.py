@@ -478,6 +478,7 @@ class _Level:
     normal: np.ndarray
     cos_spread: np.ndarray
     sin_spread: np.ndarray
+    total: np.ndarray  # (k, 3) sum of the members' normals
 
 
 class _SampleTree:
@@ -502,38 +503,70 @@ class _SampleTree:
             [self.points, np.ones((n_leaves, 1, leaf_size)), self.normals, n_dot_p[:, None, :]], axis=1))
         self.leaf_size = leaf_size
         self.branching = branching
-        levels = []
-        per_node = leaf_size
-        count = n_leaves
-        while True:
-            levels.append(self._bounds(samples.points_mm[idx], samples.normals[idx], per_node, count))
-            if count <= branching:
-                break
-            per_node *= branching
-            count = -(-count // branching)
+        levels = [self._leaf_bounds(samples.points_mm[idx].reshape(n_leaves, leaf_size, 3),
+                                    samples.normals[idx].reshape(n_leaves, leaf_size, 3))]
+        while len(levels[-1].radius) > branching:
+            levels.append(self._parent_bounds(levels[-1], branching))
         self.levels = levels[::-1]
 
     @staticmethod
-    def _bounds(pts: np.ndarray, nrm: np.ndarray, per_node: int, count: int) -> _Level:
-        starts = np.arange(count) * per_node
-        lo = np.minimum.reduceat(pts, starts)
-        hi = np.maximum.reduceat(pts, starts)
-        center = 0.5 * (lo + hi)
-        node = np.minimum(np.arange(len(pts)) // per_node, count - 1)
-        radius = np.sqrt(np.maximum.reduceat(((pts - center[node]) ** 2).sum(axis=1), starts))
-        mean = np.add.reduceat(nrm, starts)
-        norm = np.linalg.norm(mean, axis=1)
-        ok = norm > 1e-9 * per_node
-        mean = np.where(ok[:, None], mean / np.where(ok, norm, 1.0)[:, None], 0.0)
-        cos_spread = np.minimum.reduceat((nrm * mean[node]).sum(axis=1), starts)
-        cos_spread = np.where(ok, np.clip(cos_spread - 1e-9, -1.0, 1.0), -1.0)
+    def _leaf_bounds(pts: np.ndarray, nrm: np.ndarray) -> _Level:
+        """Exact bounds of each leaf's samples, pts and nrm (leaves, L, 3)."""
+        center = 0.5 * (pts.min(axis=1) + pts.max(axis=1))
+        radius = np.sqrt(((pts - center[:, None, :]) ** 2).sum(axis=2).max(axis=1))
+        total = nrm.sum(axis=1)
+        cos_spread, mean = _SampleTree._cone(total, lambda m: np.einsum("lkj,lj->lk", nrm, m).min(axis=1),
+                                             pts.shape[1])
         return _Level(
             center=np.ascontiguousarray(center.T),
             radius=radius * (1 + 1e-9) + 1e-9,
             normal=np.ascontiguousarray(mean.T),
             cos_spread=cos_spread,
             sin_spread=np.sqrt(1 - cos_spread**2),
+            total=total,
         )
+
+    @staticmethod
+    def _parent_bounds(child: _Level, branching: int) -> _Level:
+        """Bounds of nodes of `branching` consecutive child nodes, from the children's spheres and cones
+        (conservative: a sphere around the child spheres' box, the widest child cone about the mean)."""
+        k = len(child.radius)
+        count = -(-k // branching)
+        pad = np.minimum(np.arange(count * branching), k - 1)  # repeat the last child
+        c = child.center.T[pad].reshape(count, branching, 3)
+        r = child.radius[pad].reshape(count, branching)
+        center = 0.5 * ((c - r[:, :, None]).min(axis=1) + (c + r[:, :, None]).max(axis=1))
+        radius = (np.sqrt(((c - center[:, None, :]) ** 2).sum(axis=2)) + r).max(axis=1)
+        weight = (np.arange(count * branching) < k).reshape(count, branching)
+        total = (child.total[pad].reshape(count, branching, 3) * weight[:, :, None]).sum(axis=1)
+        n = child.normal.T[pad].reshape(count, branching, 3)
+        spread = np.arccos(np.clip(child.cos_spread[pad], -1.0, 1.0)).reshape(count, branching)
+        defined = (child.cos_spread[pad] > -1.0).reshape(count, branching)
+
+        def widest(mean):
+            ang = np.arccos(np.clip(np.einsum("ckj,cj->ck", n, mean), -1.0, 1.0)) + spread
+            ang = np.where(defined, ang, np.pi)
+            return np.cos(np.minimum(ang.max(axis=1), np.pi))
+
+        cos_spread, mean = _SampleTree._cone(total, widest, branching * 16)
+        return _Level(
+            center=np.ascontiguousarray(center.T),
+            radius=radius * (1 + 1e-9) + 1e-9,
+            normal=np.ascontiguousarray(mean.T),
+            cos_spread=cos_spread,
+            sin_spread=np.sqrt(1 - cos_spread**2),
+            total=total,
+        )
+
+    @staticmethod
+    def _cone(total: np.ndarray, min_cos, members: int) -> tuple[np.ndarray, np.ndarray]:
+        """Mean unit normal from the normal sums (k, 3) (zero where they cancel) and the cosine of the
+        widest member angle about it (min_cos(mean)), less a margin; -1 where undefined."""
+        norm = np.linalg.norm(total, axis=1)
+        ok = norm > 1e-9 * members
+        mean = np.where(ok[:, None], total / np.where(ok, norm, 1.0)[:, None], 0.0)
+        cos_spread = np.where(ok, np.clip(min_cos(mean) - 1e-9, -1.0, 1.0), -1.0)
+        return cos_spread, mean
 
 
 # --------------------------------------------------------------------------------------------------
