@@ -36,7 +36,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .corner3d import DIHEDRAL_RANGE_DEG, EDGE, CornerStroke, ExternalCorner, edge_strokes, section_frame
+from .corner3d import DIHEDRAL_RANGE_DEG, CornerStroke, ExternalCorner, edge_strokes, section_frame
 from .gun import GunModel
 from .part import Part
 from .raster import Stroke

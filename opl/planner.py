@@ -47,8 +47,8 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation, Slerp
 
 
-from .edges import (MIN_FACE_SPACINGS, SharpEdge, edge_stroke_set, face_extent_mm, keep_out, on_surface,
-                    parallel_line_mm, sharp_edges, zigzag)
+from .edges import (MIN_FACE_SPACINGS, ON_SURFACE_SPACINGS, SharpEdge, edge_stroke_set, face_extent_mm,
+                    keep_out, on_surface, parallel_line_mm, sharp_edges, zigzag)
 from .errors import ConfigError, OplError, PlanningError
 from .part import Part, load_part
 from .raster import (TILTS_RAD, Candidate, PatchRaster, RasterOptions, Stroke, connections, corner_stroke,
@@ -61,8 +61,6 @@ from .toolpath import Segment, ToolPath
 
 #: A corner stroke whose aim points lie (median) within this of another's is the same corner.
 CORNER_DUPLICATE_MM = 40.0
-#: Edge strokes (and trimmed raster pieces) count as aimed at the part within this many spacings of it.
-ON_SURFACE_SPACINGS = 0.3
 #: The speed fit predicts the film at up to FIT_MAX_FACES painted faces, strokes sampled every FIT_STEP_MM.
 FIT_MAX_FACES = 3000
 FIT_STEP_MM = 6.0
@@ -490,7 +488,8 @@ class EdgePlan:
     skipped: str = ""
 
     def as_dict(self) -> dict:
-        return self.edge.as_dict() | {"raster_start_mm": self.raster_start_mm, "patch": self.patch,
+        start = None if math.isnan(self.raster_start_mm) else self.raster_start_mm
+        return self.edge.as_dict() | {"raster_start_mm": start, "patch": self.patch,
                                       "strokes": self.strokes, "of": self.of, "skipped": self.skipped}
 
 
