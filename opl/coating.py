@@ -481,6 +481,16 @@ class _Level:
     total: np.ndarray  # (k, 3) sum of the members' normals
 
 
+def _normal_cone(total: np.ndarray, min_cos, members: int) -> tuple[np.ndarray, np.ndarray]:
+    """Mean unit normal from the normal sums (k, 3) (zero where they cancel) and the cosine of the
+    widest member angle about it (min_cos(mean)), less a margin; -1 where undefined."""
+    norm = np.linalg.norm(total, axis=1)
+    ok = norm > 1e-9 * members
+    mean = np.where(ok[:, None], total / np.where(ok, norm, 1.0)[:, None], 0.0)
+    cos_spread = np.where(ok, np.clip(min_cos(mean) - 1e-9, -1.0, 1.0), -1.0)
+    return cos_spread, mean
+
+
 class _SampleTree:
     """Samples in Morton order, padded to whole leaves of `leaf_size` (padding repeats the last sample and
     maps to the dummy id n); levels from the top (at most `branching` nodes) down to the leaves. Children of
@@ -515,7 +525,7 @@ class _SampleTree:
         center = 0.5 * (pts.min(axis=1) + pts.max(axis=1))
         radius = np.sqrt(((pts - center[:, None, :]) ** 2).sum(axis=2).max(axis=1))
         total = nrm.sum(axis=1)
-        cos_spread, mean = _SampleTree._cone(total, lambda m: np.einsum("lkj,lj->lk", nrm, m).min(axis=1),
+        cos_spread, mean = _normal_cone(total, lambda m: np.einsum("lkj,lj->lk", nrm, m).min(axis=1),
                                              pts.shape[1])
         return _Level(
             center=np.ascontiguousarray(center.T),
@@ -548,7 +558,7 @@ class _SampleTree:
             ang = np.where(defined, ang, np.pi)
             return np.cos(np.minimum(ang.max(axis=1), np.pi))
 
-        cos_spread, mean = _SampleTree._cone(total, widest, branching * 16)
+        cos_spread, mean = _normal_cone(total, widest, branching * 16)
         return _Level(
             center=np.ascontiguousarray(center.T),
             radius=radius * (1 + 1e-9) + 1e-9,
@@ -557,17 +567,6 @@ class _SampleTree:
             sin_spread=np.sqrt(1 - cos_spread**2),
             total=total,
         )
-
-    @staticmethod
-    def _cone(total: np.ndarray, min_cos, members: int) -> tuple[np.ndarray, np.ndarray]:
-        """Mean unit normal from the normal sums (k, 3) (zero where they cancel) and the cosine of the
-        widest member angle about it (min_cos(mean)), less a margin; -1 where undefined."""
-        norm = np.linalg.norm(total, axis=1)
-        ok = norm > 1e-9 * members
-        mean = np.where(ok[:, None], total / np.where(ok, norm, 1.0)[:, None], 0.0)
-        cos_spread = np.where(ok, np.clip(min_cos(mean) - 1e-9, -1.0, 1.0), -1.0)
-        return cos_spread, mean
-
 
 # --------------------------------------------------------------------------------------------------
 # occlusion
@@ -746,6 +745,14 @@ def _cone_tans(gun: GunModel) -> tuple[float, float, bool]:
     return gun.half_width_mm * scale, gun.half_length_mm * scale, elliptic
 
 
+def _claim(state: np.ndarray, where: np.ndarray, position: np.ndarray) -> np.ndarray:
+    """Deduplicate without sorting: tag the (repeated) entries `where` of the flat table `state` with
+    distinct negative numbers; the positions whose tag survived are one per distinct entry (in order)."""
+    tag = -1 - np.arange(len(where), dtype=np.int32)
+    state[where] = tag
+    return position[state[where] == tag]
+
+
 class _Engine:
     """One run of the film integral; see the module docstring. Arrays are component-major where the hot
     loops use them: apex (3, m), frame entries (9, m) with f[3 i + j] = frames[:, i, j]."""
@@ -795,9 +802,13 @@ class _Engine:
         self.kid0 = np.searchsorted(keys, self.key0)
         self.kid1 = np.searchsorted(keys, self.key1)
         n1 = samples.count + 1
-        slots = min(_CACHE_SLOTS, int(max_floats) // (2 * n1)) if occluder is not None and occlusion_stride > 1 else 0
+        slots = min(_CACHE_SLOTS, int(max_floats) // (4 * n1)) if occluder is not None and occlusion_stride > 1 else 0
         self.cache = np.zeros((slots, n1), dtype=np.int32) if slots >= 2 else None
         self.cache_owner = np.full(max(slots, 0), -1, dtype=np.int64)
+        # and per block of poses between two key poses (ordinal of its first key): 0 unknown, 1 visible from
+        # both keys, 2 hidden from both, 3 they differ
+        self.block = np.zeros((slots, n1), dtype=np.int32) if slots >= 2 else None
+        self.block_owner = np.full(max(slots, 0), -1, dtype=np.int64)
         # culling groups: GROUP_SIZE consecutive poses of one run, walked together down the tree
         self.group_size = GROUP_SIZE
         starts = np.flatnonzero(first | ((np.arange(m) - run_start) % GROUP_SIZE == 0))
@@ -981,13 +992,51 @@ class _Engine:
         if self.stride == 1:
             return self._cast(pose, sid)
         k0, k1 = self.key0[pose], self.key1[pose]
-        v0, v1 = self._key_visible(pose, sid)
-        at_key1 = pose == k1
-        v0[at_key1] = v1[at_key1]
-        differ = np.flatnonzero((v0 != v1) & (pose != k0))  # a shadow edge passes: cast the pose itself
+        ob = self.kid0[pose]
+        lo = int(ob.min())
+        if self.block is None or int(ob.max()) - lo + 1 > len(self.block):
+            v0, v1 = self._key_visible(pose, sid)
+            at_key1 = pose == k1
+            v0[at_key1] = v1[at_key1]
+            differ = np.flatnonzero((v0 != v1) & (pose != k0))  # a shadow edge passes: cast the pose itself
+            if len(differ):
+                v0[differ] = self._cast(pose[differ], sid[differ])
+            return v0
+        # one look-up per pair in the block states; the key poses are asked once per (block, sample)
+        flat, state = self._slots(self.block, self.block_owner, ob, sid)
+        v = state[flat]
+        unknown = np.flatnonzero(v == 0)
+        if len(unknown):
+            first = _claim(state, flat[unknown], unknown)
+            v0, v1 = self._key_visible(pose[first], sid[first])
+            state[flat[first]] = np.where(v0, np.where(v1, 1, 3), np.where(v1, 3, 2))
+            v = state[flat]
+        out = v == 1
+        differ = np.flatnonzero(v == 3)  # a shadow edge passes
         if len(differ):
-            v0[differ] = self._cast(pose[differ], sid[differ])
-        return v0
+            p, sd = pose[differ], sid[differ]
+            at_key = (p == k0[differ]) | (p == k1[differ])
+            vals = np.zeros(len(differ), dtype=bool)
+            if at_key.any():  # a key pose itself: its own (cached) visibility
+                kk = np.flatnonzero(at_key)
+                v0, v1 = self._key_visible(p[kk], sd[kk])
+                vals[kk] = np.where(p[kk] == k0[differ][kk], v0, v1)
+            cast = np.flatnonzero(~at_key)
+            if len(cast):
+                vals[cast] = self._cast(p[cast], sd[cast])
+            out[differ] = vals
+        return out
+
+    @staticmethod
+    def _slots(table: np.ndarray, owner: np.ndarray, ordinal: np.ndarray, sid: np.ndarray):
+        """Flat indices into the ring `table` (slots, n + 1) of (ordinal, sample) pairs, after clearing the
+        slots that the ordinals in this batch take over; and the flat table."""
+        slots, n1 = table.shape
+        for o in range(int(ordinal.min()), int(ordinal.max()) + 1):
+            if owner[o % slots] != o:
+                table[o % slots] = 0
+                owner[o % slots] = o
+        return (ordinal % slots) * n1 + sid, table.reshape(-1)
 
     def _key_visible(self, pose: np.ndarray, sid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Visibility of the samples from the key poses before and after each pose, each (key pose,
@@ -1002,21 +1051,11 @@ class _Engine:
                                        return_inverse=True)
             key_vis = self._cast(codes // n1, codes % n1)
             return key_vis[inverse[:q]], key_vis[inverse[q:]]
-        slots, n1 = cache.shape
-        for o in range(lo, hi + 1):
-            if self.cache_owner[o % slots] != o:
-                cache[o % slots] = 0
-                self.cache_owner[o % slots] = o
-        flat = np.concatenate([(o0 % slots) * n1 + sid, (o1 % slots) * n1 + sid])
-        state = cache.reshape(-1)
+        flat, state = self._slots(cache, self.cache_owner, np.concatenate([o0, o1]), np.concatenate([sid, sid]))
         v = state[flat]
         unknown = np.flatnonzero(v == 0)
         if len(unknown):
-            # claim each unknown entry with a distinct tag; the positions whose tag survived are one per entry
-            where = flat[unknown]
-            tag = -1 - np.arange(len(unknown), dtype=np.int32)
-            state[where] = tag
-            first = unknown[state[where] == tag]
+            first = _claim(state, flat[unknown], unknown)
             row = np.where(first < q, first, first - q)
             key_pose = np.where(first < q, self.key0[pose[row]], self.key1[pose[row]])
             state[flat[first]] = np.where(self._cast(key_pose, sid[row]), 1, 2)

@@ -344,3 +344,18 @@ def test_a_separate_occluder_mesh_blocks_paint_on_the_part():
     shielded = simulate_coating(BETA, samples, record, occluder_mesh=fixture)
     assert shielded.rays_cast > 0 and (shielded.thickness_mm == 0).all()
     assert shielded.transfer_efficiency == 0.0
+
+
+def test_visibility_cache_gives_the_film_of_per_batch_key_casts(plate_scene):
+    # the key-pose and block caches (default) against no cache (max_floats too small for two rows of
+    # samples: each batch dedupes its own key casts) and against a ray at every pose
+    samples, record, _ = plate_scene
+    cached = simulate_coating(BETA, samples, record)
+    uncached = simulate_coating(BETA, samples, record, max_floats=4 * (samples.count + 1))
+    every = simulate_coating(BETA, samples, record, occlusion_step_mm=0.0)
+    np.testing.assert_allclose(cached.thickness_mm, uncached.thickness_mm, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(cached.thickness_mm, every.thickness_mm, rtol=1e-12, atol=1e-15)
+    assert 0 < cached.rays_cast <= uncached.rays_cast < every.rays_cast
+    again = simulate_coating(BETA, samples, record)
+    np.testing.assert_array_equal(cached.thickness_mm, again.thickness_mm)
+    assert again.rays_cast == cached.rays_cast
