@@ -140,6 +140,8 @@ class RecordingData:
       film_times_s (F,) increasing; film_thickness_mm (F, n) per-vertex thickness at those times;
       target_mm > 0 and tolerance in (0, 1), relative: a vertex is within tolerance when
       |t / target - 1| <= tolerance. Colours: blue thin, green within tolerance, red thick.
+      paint_faces: (f,) bool, the faces to paint; the film statistics (mean, area within tolerance) are
+      over them, like the run's report. None: over the whole part, unpainted faces included.
     Motion (all at times_s (k,), increasing):
       gun_positions_mm (k, 3) nozzle positions; gun_quaternions_xyzw (k, 4) gun orientations (spray along
       the gun's +z); gun_on (k,) bool; tool_speed_mm_s (k,); joint_positions_rad (k, J), J joints
@@ -174,6 +176,7 @@ class RecordingData:
     executed_path_mm: np.ndarray | None = None
     unreachable_paths: tuple[np.ndarray, ...] = ()
     joint_names: tuple[str, ...] | None = None
+    paint_faces: np.ndarray | None = None
     gun_standoff_mm: float = 200.0
     gun_half_angle_rad: float = 0.35
     name: str = "opl"
@@ -194,6 +197,13 @@ class RecordingData:
         s(self, "vertices_mm", v)
         s(self, "faces", f.astype(np.uint32, copy=False))
         s(self, "face_patch", fp.astype(np.int64, copy=False))
+        if self.paint_faces is not None:
+            pf = np.asarray(self.paint_faces)
+            if pf.shape != (len(f),) or pf.dtype != bool or not pf.any():
+                raise GeometryError(
+                    f"paint_faces shape {pf.shape} dtype {pf.dtype}: want ({len(f)},) bool with a face to paint"
+                )
+            s(self, "paint_faces", pf)
 
         ft = np.asarray(self.film_times_s, dtype=float).reshape(-1)
         th = np.asarray(self.film_thickness_mm, dtype=float)
@@ -539,39 +549,117 @@ def _scalars(rec: rr.RecordingStream, path: str, times: np.ndarray, values: np.n
     rec.send_columns(path, indexes=[_time(times)], columns=rr.Scalars.columns(scalars=np.asarray(values, float)))
 
 
+def film_weights(data: RecordingData) -> np.ndarray:
+    """(n,) mm^2 per vertex for the film statistics: over the faces to paint, else over the whole part."""
+    faces = data.faces if data.paint_faces is None else data.faces[data.paint_faces]
+    return vertex_areas(data.vertices_mm, faces)
+
+
+def _scope(data: RecordingData) -> str:
+    return "whole part" if data.paint_faces is None else "faces to paint"
+
+
 def log_plots(rec: rr.RecordingStream, data: RecordingData) -> None:
-    """Gun on/off, tool speed, joint positions and film statistics as time series under plots/."""
+    """Gun on/off, tool speed, joint positions and film statistics as time series under plots/.
+
+    Each series is named with its unit, as its plot shows it in the legend and on hover.
+    """
     t = data.times_s
-    _scalars(rec, "plots/gun/on", t, data.gun_on.astype(float), "gun on", interpolation_mode="StepAfter")
-    _scalars(rec, "plots/gun/speed_mm_s", t, data.tool_speed_mm_s, "tool speed mm/s")
-    for j, name in enumerate(data.joint_names):
-        _scalars(rec, f"plots/joints/{name}_rad", t, data.joint_positions_rad[:, j], f"{name} rad")
-    mean, within = film_statistics(
-        data.film_thickness_mm, vertex_areas(data.vertices_mm, data.faces), data.target_mm, data.tolerance
+    _scalars(
+        rec, "plots/gun/on", t, data.gun_on.astype(float), "gun on (0/1)", interpolation_mode="StepAfter",
+        aggregation_policy="Max",  # zoomed out, on if on at all within the pixel (the average draws 0.5 steps)
     )
+    _scalars(rec, "plots/gun/speed_mm_s", t, data.tool_speed_mm_s, "tool speed (mm/s)")
+    for j, name in enumerate(data.joint_names):
+        _scalars(rec, f"plots/joints/{name}_rad", t, data.joint_positions_rad[:, j], f"{name} (rad)")
+    mean, within = film_statistics(data.film_thickness_mm, film_weights(data), data.target_mm, data.tolerance)
     ft = data.film_times_s
-    _scalars(rec, "plots/film/mean_thickness_mm", ft, mean, "mean thickness mm")
-    _scalars(rec, "plots/film/target_mm", ft[[0, -1]], [data.target_mm] * 2, "target mm", colors=[0x808080FF])
-    _scalars(rec, "plots/film/within_tolerance", ft, within, f"area within ±{data.tolerance:.0%}")
+    scope = _scope(data)
+    _scalars(rec, "plots/film/mean_thickness_mm", ft, mean, f"mean film, {scope} (mm)")
+    _scalars(rec, "plots/film/target_mm", ft[[0, -1]], [data.target_mm] * 2, "target (mm)", colors=[0x808080FF])
+    _scalars(
+        rec, "plots/film/within_tolerance", ft, within, f"area within ±{data.tolerance:.0%}, {scope} (fraction)"
+    )
 
 
-def blueprint() -> rrb.Blueprint:
-    """A 3D view (film tab, patches tab) beside the plots (gun, speed, joints, film)."""
-    film = rrb.Spatial3DView(name="Film", origin="world", contents=["+ world/**", "- world/patches/**"])
-    patches = rrb.Spatial3DView(name="Patches", origin="world", contents=["+ world/**", "- world/part/**"])
+#: Where the 3D view's eye starts, seen from the part: towards the robot, to the side, up (weights), and
+#: how far, in units of the extent of the part and the robot together.
+_EYE_DIRECTION = (0.25, -0.9, 0.5)
+_EYE_DISTANCE = 1.4
+
+
+def default_eye(data: RecordingData) -> tuple[np.ndarray, np.ndarray]:
+    """(eye position, look target) in mm for the 3D view: the part and the robot in view, the painted side.
+
+    The target is the middle of the part's box, pulled a third of the way toward the robot base (the first
+    link's first position; without links the mean gun position); the eye looks at it from the robot's
+    side of the part, off to one side and from above, far enough back to see both.
+    """
+    lo, hi = data.vertices_mm.min(axis=0), data.vertices_mm.max(axis=0)
+    centre = (lo + hi) / 2
+    base = data.links[0].positions_mm[0] if data.links else data.gun_positions_mm.mean(axis=0)
+    target = centre + (base - centre) / 3
+    target[2] = centre[2]
+    toward = base - centre
+    toward[2] = 0.0
+    norm = np.linalg.norm(toward)
+    toward = toward / norm if norm > 1e-6 else np.array([-1.0, 0.0, 0.0])
+    side = np.cross([0.0, 0.0, 1.0], toward)
+    a, b, c = _EYE_DIRECTION
+    direction = a * toward + b * side + c * np.array([0.0, 0.0, 1.0])
+    direction /= np.linalg.norm(direction)
+    extent = np.linalg.norm(np.ptp(np.stack([lo, hi, base]), axis=0))  # the box of the part and the base
+    return target + _EYE_DISTANCE * extent * direction, target
+
+
+def blueprint(data: RecordingData | None = None) -> rrb.Blueprint:
+    """A 3D view (film tab, patches tab) beside the plots (gun, speed, joints, film), stacked on one time axis.
+
+    With `data` the 3D eye starts on the part and the robot (`default_eye`). Every plot's time axis spans the
+    whole run (without it, rerun 0.41 shows a window of about a minute around the cursor; a time axis linked
+    to the global one does the same, so the axes are not linked).
+    The side panels (blueprint tree, selection) start collapsed and the time panel as its bar, so the
+    views get the window; each can be opened from the viewer's top bar.
+    """
+    eye = None
+    if data is not None:
+        position, target = default_eye(data)
+        eye = rrb.EyeControls3D(kind="Orbital", position=position, look_target=target, eye_up=[0.0, 0.0, 1.0])
+    whole_run = rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite())
+    axis_x = rrb.TimeAxis(link="Independent", view_range=whole_run)
+    film = rrb.Spatial3DView(
+        name="Film", origin="world", contents=["+ world/**", "- world/patches/**"], eye_controls=eye
+    )
+    patches = rrb.Spatial3DView(
+        name="Patches", origin="world", contents=["+ world/**", "- world/part/**"], eye_controls=eye
+    )
+    tol = f"±{data.tolerance:.0%}" if data is not None else "tolerance"
+    scope = f", {_scope(data)}" if data is not None else ""
+    hidden = rrb.PlotLegend(visible=False)  # one series: the plot's name says what it is
     plots = rrb.Vertical(
-        rrb.TimeSeriesView(name="Gun on", origin="plots/gun/on"),
-        rrb.TimeSeriesView(name="Tool speed (mm/s)", origin="plots/gun/speed_mm_s"),
-        rrb.TimeSeriesView(name="Joints (rad)", origin="plots/joints"),
         rrb.TimeSeriesView(
-            name="Film thickness (mm)",
-            contents=["+ plots/film/mean_thickness_mm", "+ plots/film/target_mm"],
+            name="Gun on (0/1)", origin="plots/gun/on", axis_x=axis_x, plot_legend=hidden,
+            axis_y=rrb.ScalarAxis(range=(-0.1, 1.1), zoom_lock=True),
         ),
-        rrb.TimeSeriesView(name="Area within tolerance", origin="plots/film/within_tolerance"),
+        rrb.TimeSeriesView(
+            name="Tool speed (mm/s)", origin="plots/gun/speed_mm_s", axis_x=axis_x, plot_legend=hidden
+        ),
+        rrb.TimeSeriesView(name="Joints (rad)", origin="plots/joints", axis_x=axis_x),
+        rrb.TimeSeriesView(
+            name=f"Film thickness{scope} (mm)",
+            contents=["+ plots/film/mean_thickness_mm", "+ plots/film/target_mm"],
+            axis_x=axis_x,
+        ),
+        rrb.TimeSeriesView(
+            name=f"Area within {tol}{scope} (fraction)", origin="plots/film/within_tolerance", axis_x=axis_x,
+            plot_legend=hidden, axis_y=rrb.ScalarAxis(range=(0.0, 1.0), zoom_lock=True),
+        ),
     )
     return rrb.Blueprint(
         rrb.Horizontal(rrb.Tabs(film, patches), plots, column_shares=[3, 2]),
-        rrb.TimePanel(state="expanded"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", timeline=TIMELINE),
         collapse_panels=False,
     )
 
@@ -605,7 +693,7 @@ def write_recording(
     with atomic_path(path) as tmp:
         rec = rr.RecordingStream("opl")
         try:
-            rec.save(tmp, default_blueprint=blueprint())
+            rec.save(tmp, default_blueprint=blueprint(data))
             log_recording(rec, data, max_film_frames)
             rec.flush()
         finally:
