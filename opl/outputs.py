@@ -6,8 +6,9 @@ or interrupted run never leaves a truncated file, and an earlier run's files sta
 
 from __future__ import annotations
 
-import csv
 import json
+import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,17 +18,17 @@ from .report import build_report
 
 #: Motion samples per second kept in the recording (the simulation runs at 250 Hz).
 RECORDING_RATE_HZ = 25.0
+PLOT_NAMES = ("thickness_histogram.png", "film.png")
 COATING_COLUMNS = ("x_mm", "y_mm", "z_mm", "nx", "ny", "nz", "area_mm2", "thickness_mm")
 
 
 def write_coating_csv(path: Path, coating) -> Path:
+    """coating.csv: one row per surface sample, every value as Python's shortest round-trip repr."""
     s = coating.samples
+    data = np.column_stack([s.points_mm, s.normals, s.areas_mm2, coating.thickness_mm])
     with atomic_open(path, "w", newline="") as fh:
-        w = csv.writer(fh, lineterminator="\n")
-        w.writerow(COATING_COLUMNS)
-        data = np.column_stack([s.points_mm, s.normals, s.areas_mm2, coating.thickness_mm])
-        for row in data:
-            w.writerow([repr(float(v)) for v in row])
+        fh.write(",".join(COATING_COLUMNS) + "\n")
+        fh.writelines(",".join(map(repr, row)) + "\n" for row in data.tolist())
     return Path(path)
 
 
@@ -40,17 +41,16 @@ def write_json(path: Path, data: dict) -> Path:
 
 def vertex_film(samples, face_film: np.ndarray) -> np.ndarray:
     """Per-vertex film (..., n_vertices) of the sample mesh: area-weighted mean of the faces around it."""
+    from scipy.sparse import csr_matrix
+
     faces = samples.faces
     n = len(samples.vertices_mm)
-    w = np.zeros(n)
-    np.add.at(w, faces.ravel(), np.repeat(samples.areas_mm2, 3))
     film = np.atleast_2d(face_film)
-    out = np.zeros((film.shape[0], n))
-    weighted = film * samples.areas_mm2
-    for k in range(3):
-        for f in range(film.shape[0]):
-            out[f] += np.bincount(faces[:, k], weights=weighted[f], minlength=n)
-    return out / np.where(w > 0, w, 1.0)
+    weights = np.repeat(samples.areas_mm2, 3)
+    # (vertices x faces) incidence weighted by face area, rows normalised: one sparse product for all frames
+    m = csr_matrix((weights, (faces.ravel(), np.repeat(np.arange(len(faces)), 3))), shape=(n, len(faces)))
+    total = np.asarray(m.sum(axis=1)).ravel()
+    return np.asarray((m @ film.T).T) / np.where(total > 0, total, 1.0)
 
 
 def run_recording_data(result):
@@ -135,6 +135,38 @@ def write_film_plots(scene, part, coating, out_dir: Path) -> dict[str, Path]:
     }
 
 
+class _PlotJob:
+    """The film plots, drawn in a forked child process while the parent writes the recording (matplotlib
+    is the slowest writer; on two cores this takes it off the critical path). Where fork is not
+    available, or the child fails, the plots are drawn here instead (so an error surfaces as usual)."""
+
+    def __init__(self, result, out_dir: Path):
+        import multiprocessing as mp
+
+        self.args = (result.scene, result.plan.part, result.coating, out_dir)
+        self.names = {name: out_dir / name for name in PLOT_NAMES}
+        self.process = None
+        if "fork" in mp.get_all_start_methods() and (os.cpu_count() or 1) > 1:
+            sys.stdout.flush()  # else the child would print the parent's buffered text again
+            sys.stderr.flush()
+            self.process = mp.get_context("fork").Process(target=_plot_child, args=self.args, daemon=True)
+            self.process.start()
+
+    def join(self) -> dict[str, Path]:
+        if self.process is not None:
+            self.process.join()
+            if self.process.exitcode == 0:
+                return dict(self.names)
+        return write_film_plots(*self.args)
+
+
+def _plot_child(scene, part, coating, out_dir) -> None:
+    try:
+        write_film_plots(scene, part, coating, out_dir)
+    except BaseException:  # the parent draws them again and reports the error
+        os._exit(1)
+
+
 def write_outputs(result, out_dir: Path, *, recording: bool = True, plots: bool = True) -> tuple[dict[str, Path], dict]:
     """Write every output of a run into out_dir; returns ({name: path}, the report)."""
     from .robot.trajectory_csv import write_execution_csv, write_trajectory_csv
@@ -147,12 +179,13 @@ def write_outputs(result, out_dir: Path, *, recording: bool = True, plots: bool 
         "executed.csv": write_execution_csv(out_dir / "executed.csv", robot, result.execution),
         "coating.csv": write_coating_csv(out_dir / "coating.csv", result.coating),
     }
-    if plots:
-        written.update(write_film_plots(result.scene, result.plan.part, result.coating, out_dir))
+    plot_job = _PlotJob(result, out_dir) if plots else None
     if recording:
         from .recording import write_recording
 
         written["recording.rrd"] = write_recording(run_recording_data(result), out_dir / "recording.rrd")
+    if plot_job is not None:
+        written.update(plot_job.join())
     report = build_report(result)
     report["outputs"] = sorted(list(written) + ["report.json"])
     written["report.json"] = write_json(out_dir / "report.json", report)
