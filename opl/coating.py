@@ -24,15 +24,18 @@ step changes no sample's film by more than 3e-4 of the peak film (1e-3 relative 
 
 Culling. Samples are sorted along a Morton curve inside six normal-direction classes and grouped into a
 tree: leaves of LEAF_SIZE consecutive samples, BRANCHING children per node, each node with a bounding
-sphere and a normal cone. GROUP_SIZE consecutive poses walk the tree together (their middle pose, the
-spheres grown by the group's apex spread and rotation), dropping nodes that miss the footprint's cone
-(elliptic, with a CONE_MARGIN margin; rectangular for an unknown gun type) or whose samples all face
-away; the surviving leaves are then tested per pose. Their (pose, sample) pairs are moved into the pose's
-gun frame with batched 3 x 3 products, culled exactly (behind the gun, outside the cone, facing away), and
-the rest go to one `deposition_rate` call per batch, in the gun frame (apex at the origin, identity
-frame): the law is invariant under rigid motion, so this equals the per-pose call (the tests compare with
-a per-pose loop to 1e-12). Batches hold about _BATCH_PAIRS pairs (cache-sized); the tree walk splits its
-pose groups so that no level holds more than max_floats / 40 pairs.
+sphere and a normal cone (exact per leaf; a parent's bound the child spheres and cones). GROUP_SIZE
+consecutive poses walk the tree together (their middle pose, the spheres grown by the group's apex spread
+and rotation), dropping nodes that miss the footprint's cone (elliptic, with a CONE_MARGIN margin;
+rectangular for an unknown gun type) or whose samples all face away; the surviving leaves are then tested
+per pose. A level whose expansion would exceed max_floats / 40 pairs is expanded in halves. Exact test:
+one batched 4 x 8 matrix product per (pose, leaf) maps the leaf's (point, 1, normal, n . s) to the gun-frame
+x, y, h and g = (apex - s) . n (rotation-invariant: facing iff g > 0, cos(eta) = g / |apex - s|); the
+pairs behind the gun, outside the cone or facing away are dropped and the rest get the law of
+`opl.deposition.rate_in_gun_frame` in the form q(x H / h, y H / h) H^2 g / h^3 (the double-beta footprint
+inlined): the law is invariant under rigid motion, so this equals the per-pose call (the tests compare
+with the public law to 1e-13 and with a per-pose loop to 1e-12). Batches hold about _BATCH_PAIRS pairs
+(cache-sized).
 
 Occlusion. A sample on a face whose plane has the whole occluding mesh on or behind it (a face on the
 convex hull) cannot be occluded: the open segment from a gun in front of the plane lies strictly in front
@@ -47,9 +50,18 @@ the three agree on all but 5e-6 of the segments (grazing ones). So Embree is the
 fallback without embreex. Visibility is cast at key poses at most `occlusion_step_mm` of tool motion apart (half
 the footprint's short semi-axis by default) within a painted run; a sample visible (hidden) from both key
 poses around a pose is taken as visible (hidden) from it, and where the two disagree (a shadow edge passes)
-the pose itself is cast. The only approximation left is a shadow that crosses a sample and leaves again
-between two key poses; measured against a ray for every (pose, sample): identical film on the tests'
-plate scene, 1e-8 of the peak film on the bench's seat, with 44 % of the rays.
+the pose itself is cast (a key pose uses its own cast). Each (key pose, sample) is cast once: ring buffers
+of int32 rows (_CACHE_SLOTS key poses and blocks between key poses, fewer when max_floats is small) hold
+the key visibility and the per-(block, sample) verdict across batches, deduplicated without sorting; with
+no room a batch dedupes its own casts. The only approximation left is a shadow that crosses a sample and
+leaves again between two key poses; measured against a ray for every (pose, sample): identical film on
+the tests' plate scene, 1e-8 of the peak film on the bench's seat, with 30 % of the rays.
+
+Speed (tools/bench_coating.py --repeat 3, CPU time, on a shared 2-core machine under heavy load, against a
+loop over the same quadrature poses that calls `deposition_rate` for every sample, plus an Embree ray per
+painted pair with occlusion): panel 30x without occlusion, 32x with (no rays: every face is on the hull);
+seat 22x without (0.16 s: 2.7 M candidate pairs, 1.4 M painted), 11x with (0.38 s: 0.42 M rays at key
+poses, about 0.1 s of Embree, and the cache look-ups for the 1.4 M painted pairs that need a ray).
 """
 
 from __future__ import annotations
