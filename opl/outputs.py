@@ -62,6 +62,7 @@ def run_recording_data(result):
     return recording_data(
         result.scene, result.robot, result.execution, result.samples, result.film_frames,
         face_patch=plan.labels[result.samples.source_face],
+        paint_faces=result.samples.mask_from_source_faces(plan.part.paint_mask),
         planned_paths=tuple(s.positions_mm for s in strokes),
         planned_path_patch=tuple(int(s.patch) for s in strokes),
         unreachable_paths=tuple(segs[i].positions_mm for i in unreachable),
@@ -69,9 +70,10 @@ def run_recording_data(result):
 
 
 def recording_data(scene, robot, log, samples, film_frames, *, face_patch, planned_paths=(), planned_path_patch=(),
-                   unreachable_paths=()):
+                   unreachable_paths=(), paint_faces=None):
     """`RecordingData` for an executed program: the sample mesh with film frames, the gun, the robot's
-    links (at RECORDING_RATE_HZ), the paths and the time series."""
+    links (at RECORDING_RATE_HZ), the paths and the time series; paint_faces (samples,) bool: the faces
+    the film statistics are taken over (those to paint; None: all)."""
     from .recording import BoxShape, CylinderShape, LinkTrack, RecordingData
     from .robot.visuals import link_poses, link_visuals
 
@@ -100,6 +102,7 @@ def recording_data(scene, robot, log, samples, film_frames, *, face_patch, plann
         face_patch=np.asarray(face_patch, dtype=np.int64),
         film_times_s=film_frames.times_s,
         film_thickness_mm=vertex_film(samples, film_frames.thickness_mm),
+        face_film_mm=film_frames.thickness_mm,
         target_mm=scene.coating.target_mm,
         tolerance=scene.coating.tolerance,
         times_s=t[idx],
@@ -117,6 +120,7 @@ def recording_data(scene, robot, log, samples, film_frames, *, face_patch, plann
         gun_standoff_mm=scene.standoff_mm,
         gun_half_angle_rad=float(np.arctan(scene.gun.cone_tan)),
         name=f"opl {scene.name}",
+        paint_faces=None if paint_faces is None else np.asarray(paint_faces, dtype=bool),
     )
 
 

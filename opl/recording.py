@@ -142,6 +142,9 @@ class RecordingData:
       |t / target - 1| <= tolerance. Colours: blue thin, green within tolerance, red thick.
       paint_faces: (f,) bool, the faces to paint; the film statistics (mean, area within tolerance) are
       over them, like the run's report. None: over the whole part, unpainted faces included.
+      face_film_mm: (F, f) per-face thickness at film_times_s, what the film engine computed (the colours
+      show its per-vertex average); where given, the film statistics are taken from it, area-weighted, so
+      the last frame's equal the report's. None: from the per-vertex film.
     Motion (all at times_s (k,), increasing):
       gun_positions_mm (k, 3) nozzle positions; gun_quaternions_xyzw (k, 4) gun orientations (spray along
       the gun's +z); gun_on (k,) bool; tool_speed_mm_s (k,); joint_positions_rad (k, J), J joints
@@ -177,6 +180,7 @@ class RecordingData:
     unreachable_paths: tuple[np.ndarray, ...] = ()
     joint_names: tuple[str, ...] | None = None
     paint_faces: np.ndarray | None = None
+    face_film_mm: np.ndarray | None = None
     gun_standoff_mm: float = 200.0
     gun_half_angle_rad: float = 0.35
     name: str = "opl"
@@ -212,6 +216,11 @@ class RecordingData:
         _check_times(ft, "film_times_s")
         if not np.all(np.isfinite(th)):
             raise ConfigError("film_thickness_mm has non-finite values")
+        if self.face_film_mm is not None:
+            ff = np.asarray(self.face_film_mm, dtype=float)
+            if ff.shape != (len(ft), len(f)) or not np.all(np.isfinite(ff)):
+                raise ConfigError(f"face_film_mm shape {ff.shape}: want (F, f) = ({len(ft)}, {len(f)}), finite")
+            s(self, "face_film_mm", ff)
         if not (np.isfinite(self.target_mm) and self.target_mm > 0):
             raise ConfigError(f"target_mm = {self.target_mm!r} must be > 0")
         if not (np.isfinite(self.tolerance) and 0 < self.tolerance < 1):
@@ -555,6 +564,18 @@ def film_weights(data: RecordingData) -> np.ndarray:
     return vertex_areas(data.vertices_mm, faces)
 
 
+def _film_series(data: RecordingData) -> tuple[np.ndarray, np.ndarray]:
+    """(mean (F,) mm, within-tolerance area fraction (F,)) per film frame: from the per-face film where
+    the data has it (as the report), else from the per-vertex film."""
+    if data.face_film_mm is None:
+        return film_statistics(data.film_thickness_mm, film_weights(data), data.target_mm, data.tolerance)
+    tri = data.vertices_mm[data.faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    if data.paint_faces is not None:
+        area = np.where(data.paint_faces, area, 0.0)
+    return film_statistics(data.face_film_mm, area, data.target_mm, data.tolerance)
+
+
 def _scope(data: RecordingData) -> str:
     return "whole part" if data.paint_faces is None else "faces to paint"
 
@@ -572,7 +593,7 @@ def log_plots(rec: rr.RecordingStream, data: RecordingData) -> None:
     _scalars(rec, "plots/gun/speed_mm_s", t, data.tool_speed_mm_s, "tool speed (mm/s)")
     for j, name in enumerate(data.joint_names):
         _scalars(rec, f"plots/joints/{name}_rad", t, data.joint_positions_rad[:, j], f"{name} (rad)")
-    mean, within = film_statistics(data.film_thickness_mm, film_weights(data), data.target_mm, data.tolerance)
+    mean, within = _film_series(data)
     ft = data.film_times_s
     scope = _scope(data)
     _scalars(rec, "plots/film/mean_thickness_mm", ft, mean, f"mean film, {scope} (mm)")

@@ -42,7 +42,8 @@ def run(args) -> int:
         from ..recording import write_recording
 
         data = recording_data(scene, robot, result.execution, result.samples, result.film_frames,
-                              face_patch=[-1] * len(result.samples.faces))
+                              face_patch=[-1] * len(result.samples.faces),
+                              paint_faces=result.samples.mask_from_source_faces(result.part.paint_mask))
         written["recording.rrd"] = write_recording(data, out_dir / "recording.rrd")
     report = build_replay_report(result, args.trajectory)
     report["outputs"] = sorted(list(written) + ["report.json"])

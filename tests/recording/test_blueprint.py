@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from opl.errors import GeometryError
+from opl.errors import ConfigError, GeometryError
 from opl.recording import default_eye, film_statistics, film_weights, vertex_areas, write_recording
 
 from .conftest import make_data
@@ -156,3 +156,25 @@ def test_bad_paint_faces(kind):
     paint = {"wrong length": np.ones(5, bool), "none to paint": np.zeros(n, bool), "ints": np.ones(n, int)}[kind]
     with pytest.raises(GeometryError, match="paint_faces"):
         make_data(paint_faces=paint)
+
+
+def test_statistics_from_the_face_film(tmp_path):
+    """With face_film_mm, the statistics are the report's: area-weighted over the faces (to paint), computed
+    here independently from the triangle areas; the per-vertex colours are not used for them."""
+    base = make_data()
+    rng = np.random.default_rng(7)
+    f = len(base.faces)
+    face_film = rng.uniform(0.5, 1.5, (len(base.film_times_s), f)) * base.target_mm
+    paint = base.vertices_mm[base.faces].mean(axis=1)[:, 0] < 300
+    data = make_data(paint_faces=paint, face_film_mm=face_film)
+    tri = data.vertices_mm[data.faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1) * paint
+    want_mean = face_film @ area / area.sum()
+    want_within = (np.abs(face_film / data.target_mm - 1) <= data.tolerance) @ area / area.sum()
+    chunks = read_chunks(write_recording(data, tmp_path / "recording.rrd"))
+    logged = np.array([r[0] for r in column(chunks[("/plots/film/mean_thickness_mm", False)], "Scalars:scalars")])
+    np.testing.assert_allclose(logged, want_mean)
+    logged = np.array([r[0] for r in column(chunks[("/plots/film/within_tolerance", False)], "Scalars:scalars")])
+    np.testing.assert_allclose(logged, want_within)
+    with pytest.raises(ConfigError, match="face_film_mm"):
+        make_data(face_film_mm=face_film[:, :-1])
