@@ -88,8 +88,12 @@ class EllipticalBetaGun:
         (1/v) int q dy = (qu b B(1/2, b2) / v) (1 - x^2/a^2)^(b1 - 1/2): substitute y = b sqrt(s) u.
         """
         x = np.asarray(x, dtype=float)
-        s = np.clip(1.0 - (x / self.a_mm) ** 2, 0.0, None)
-        return self.qu_mm_s * self.b_mm * beta_fn(0.5, self.b2) * s ** (self.b1 - 0.5) / v_mm_s
+        s = 1.0 - (x / self.a_mm) ** 2
+        scale = self.qu_mm_s * self.b_mm * beta_fn(0.5, self.b2)
+        inside = s > 0  # the power only where it is not 0 (b1 >= 1): most of a raster's offsets lie outside
+        out = np.zeros(np.shape(s))
+        out[inside] = scale * s[inside] ** (self.b1 - 0.5) / v_mm_s
+        return out if out.ndim else out[()]
 
 
 @dataclass(frozen=True)
