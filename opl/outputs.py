@@ -178,12 +178,12 @@ def write_outputs(result, out_dir: Path, *, recording: bool = True, plots: bool 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     robot = result.robot
+    plot_job = _PlotJob(result, out_dir) if plots else None  # first: it is the longest to write
     written = {
         "trajectory.csv": write_trajectory_csv(out_dir / "trajectory.csv", robot, result.trajectory),
         "executed.csv": write_execution_csv(out_dir / "executed.csv", robot, result.execution),
         "coating.csv": write_coating_csv(out_dir / "coating.csv", result.coating),
     }
-    plot_job = _PlotJob(result, out_dir) if plots else None
     if recording:
         from .recording import write_recording
 

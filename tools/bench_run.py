@@ -1,7 +1,12 @@
 """Benchmark of the whole pipeline on the shipped scenes: film quality against the project's targets and
 wall time against the painted cycle time (target: the chair at least 10x faster than its cycle, 2 cores).
 
-    .venv/bin/python tools/bench_run.py [--edge-strokes on|off] [scene ...]   # default: panel seat chair corner
+    .venv/bin/python tools/bench_run.py [--edge-strokes on|off] [--no-cli] [scene ...]
+    # default: panel seat chair corner
+
+Besides the pipeline's wall time (what `opl run` prints: plan to film), each scene is also run end to end
+as `opl run SCENE --out TMP --no-progress` in a fresh process (start-up, imports and writing every output
+included: the `cli_s` column); --no-cli skips that.
 
 Scenes with sharp external edges (opl.edges, the scene's [planning] edge_dihedral_max_deg) also get the
 film within the band of EDGE_BAND_MM beside those edges ("edge band"); --edge-strokes overrides the
@@ -10,7 +15,11 @@ scenes' `edge_strokes` key, to compare the two.
 
 from __future__ import annotations
 
+import argparse
+import math
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -31,16 +40,16 @@ def main(argv: list[str]) -> int:
     from opl.pipeline import run_scene
     from opl.scene import load_scene
 
-    argv = list(argv)
-    edge_override = None
-    if "--edge-strokes" in argv:
-        i = argv.index("--edge-strokes")
-        if i + 1 >= len(argv) or argv[i + 1] not in ("on", "off"):
-            print("bench_run: --edge-strokes takes on or off", file=sys.stderr)
-            return 2
-        edge_override = argv[i + 1] == "on"
-        del argv[i:i + 2]
-    names = argv or list(TARGETS)
+    parser = argparse.ArgumentParser(prog="bench_run", description=__doc__.split("\n")[0])
+    parser.add_argument("--edge-strokes", choices=("on", "off"), help="override the scenes' edge_strokes")
+    parser.add_argument("--no-cli", action="store_true", help="skip the end-to-end `opl run` timing")
+    parser.add_argument("scenes", nargs="*", help=f"scene names under scenes/ (default: {' '.join(TARGETS)})")
+    args = parser.parse_args(argv)
+    edge_override = None if args.edge_strokes is None else args.edge_strokes == "on"
+    names = args.scenes or list(TARGETS)
+    for name in names:
+        if not (ROOT / "scenes" / f"{name}.toml").is_file():
+            parser.error(f"scene {name!r}: no scenes/{name}.toml")
     rows, bands = [], []
     for name in names:
         scene = load_scene(ROOT / "scenes" / f"{name}.toml")
@@ -61,15 +70,17 @@ def main(argv: list[str]) -> int:
             bands.append((name, scene.planning.edge_strokes, len(edges), bst.within_fraction, st.within_fraction,
                           bst.mean_mm, bst.min_mm, bst.max_mm, r.plan.timings_s.get("edges", 0.0),
                           sum(r.plan.timings_s.values())))
+        cli = math.nan if args.no_cli or edge_override is not None else cli_seconds(name)
         rows.append((name, st.within_fraction, tol, goal, st.mean_mm, st.min_mm, st.max_mm,
                      r.coating.transfer_efficiency, len(r.joint_path.unreachable_strokes),
-                     len(r.collisions.contacts), r.execution.max_tracking_error_mm, cycle, wall,
+                     len(r.collisions.contacts), r.execution.max_tracking_error_mm, cycle, wall, cli,
                      dict(r.clock.seconds)))
     print(f"{'scene':8} {'within':>8} {'band':>6} {'goal':>6} {'mean':>6} {'min':>6} {'max':>6} {'TE':>6} "
-          f"{'unreach':>7} {'contact':>7} {'track':>8} {'cycle_s':>8} {'wall_s':>7} {'ratio':>6}")
-    for n, w, tol, goal, mean, lo, hi, te, un, co, tr, cycle, wall, _ in rows:
+          f"{'unreach':>7} {'contact':>7} {'track':>8} {'cycle_s':>8} {'wall_s':>7} {'ratio':>6} {'cli_s':>6} "
+          f"{'ratio':>6}")
+    for n, w, tol, goal, mean, lo, hi, te, un, co, tr, cycle, wall, cli, _ in rows:
         print(f"{n:8} {w:8.1%} {tol:6.0%} {goal:6.0%} {mean:6.3f} {lo:6.3f} {hi:6.3f} {te:6.1%} {un:7d} {co:7d} "
-              f"{tr:8.3f} {cycle:8.1f} {wall:7.1f} {cycle / wall:5.1f}x")
+              f"{tr:8.3f} {cycle:8.1f} {wall:7.1f} {cycle / wall:5.1f}x {cli:6.1f} {cycle / cli:5.1f}x")
     if bands:
         print(f"\nedge band (painted faces within {EDGE_BAND_MM:g} mm of a sharp edge):")
         print(f"{'scene':8} {'edges':>5} {'strokes':>7} {'band':>7} {'all':>7} {'mean':>6} {'min':>6} {'max':>6} "
@@ -81,6 +92,15 @@ def main(argv: list[str]) -> int:
     for n, *_, stages in rows:
         print(f"  {n:8} " + ", ".join(f"{k} {v:.2f}" for k, v in stages.items()))
     return 0
+
+
+def cli_seconds(name: str) -> float:
+    """Wall seconds of `opl run scenes/NAME.toml` in a fresh process, every output written."""
+    with tempfile.TemporaryDirectory() as out:
+        start = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "opl", "run", str(ROOT / "scenes" / f"{name}.toml"), "--out", out,
+                        "--no-progress"], check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
+        return time.perf_counter() - start
 
 
 if __name__ == "__main__":
