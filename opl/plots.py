@@ -37,6 +37,11 @@ VIEWS = {
 """Named viewpoints, (elevation, azimuth) in degrees as matplotlib's 3D axes use them (z up)."""
 
 
+#: The film picture: pixels on a panel's long side, and the supersampling factor (antialiasing).
+RENDER_PX = 640
+RENDER_SUPERSAMPLE = 1
+
+
 def _check_target(target_mm: float, tolerance: float) -> None:
     if not (np.isfinite(target_mm) and target_mm > 0):
         raise ConfigError(f"target_mm = {target_mm!r} must be > 0")
@@ -160,33 +165,6 @@ def _view_matrix(elev_deg: float, azim_deg: float) -> np.ndarray:
     return np.stack([right, up, towards])
 
 
-def _split_large(tri: np.ndarray, values: np.ndarray, max_edge: float, budget: int):
-    """Split triangles longer than `max_edge` into four (midpoints) while the count stays under `budget`.
-
-    Painter's-algorithm drawing sorts whole triangles by depth; long triangles beside small ones sort
-    wrongly, so they are cut down to the size of the rest first. tri (f, 3, 3), values (f,) copied.
-    """
-    while True:
-        edges = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1)
-        big = np.flatnonzero(edges > max_edge)
-        if len(big) == 0 or len(tri) + 3 * len(big) > budget:
-            return tri, values
-        t = tri[big]
-        m01, m12, m20 = (t[:, 0] + t[:, 1]) / 2, (t[:, 1] + t[:, 2]) / 2, (t[:, 2] + t[:, 0]) / 2
-        children = np.concatenate(
-            [
-                np.stack([t[:, 0], m01, m20], 1),
-                np.stack([m01, t[:, 1], m12], 1),
-                np.stack([m20, m12, t[:, 2]], 1),
-                np.stack([m01, m12, m20], 1),
-            ]
-        )
-        keep = np.ones(len(tri), bool)
-        keep[big] = False
-        tri = np.concatenate([tri[keep], children])
-        values = np.concatenate([values[keep], np.tile(values[big], 4)])
-
-
 def _views(view) -> list[tuple[str, float, float]]:
     pair = len(view) == 2 and all(isinstance(x, (int, float, np.number)) for x in view)
     single = isinstance(view, str) or pair
@@ -214,20 +192,21 @@ def plot_part_film(
     path: str | os.PathLike,
     view=("iso", "iso_back"),
     *,
-    max_faces: int = 120_000,
+    resolution_px: int = RENDER_PX,
     title: str | None = None,
 ) -> Path:
     """A picture of the part coloured by film thickness, with a colour bar; PNG at `path`.
 
     vertices (n, 3) mm, faces (f, 3) int, face_thickness_mm (f,). view: a name from VIEWS, an
     (elev_deg, azim_deg) pair, or a list of up to 4 of them (one panel each). Orthographic projection,
-    faces drawn back to front (long triangles split first so they sort right) and shaded by their angle
-    to the viewer; meshes above `max_faces` faces
-    are drawn from an even subsample of faces (the colours stay exact, small gaps may show).
+    every face drawn by the z-buffered renderer `opl.render` (the nearest face at each pixel, whatever the
+    mesh size) at RENDER_SUPERSAMPLE x resolution_px on the panel's long side and box-filtered down, each
+    face shaded by its angle to the viewer.
     """
     from matplotlib.cm import ScalarMappable
-    from matplotlib.collections import PolyCollection
     from matplotlib.figure import Figure
+
+    from .render import downsample, rasterize
 
     _check_target(target_mm, tolerance)
     v = np.asarray(vertices, dtype=float)
@@ -239,17 +218,13 @@ def plot_part_film(
         raise ConfigError(f"face_thickness_mm shape {th.shape}: want ({len(f)},), one per face")
     if f.min() < 0 or f.max() >= len(v):
         raise GeometryError(f"faces index vertices {f.min()}..{f.max()}: want 0..{len(v) - 1}")
+    if not (isinstance(resolution_px, int) and 16 <= resolution_px <= 4096):
+        raise ConfigError(f"resolution_px = {resolution_px!r}: want an int in 16..4096")
     panels = _views(view)
 
-    tri_all = v[f]
-    area = 0.5 * np.linalg.norm(np.cross(tri_all[:, 1] - tri_all[:, 0], tri_all[:, 2] - tri_all[:, 0]), axis=1)
-    frac = within_fraction(th, area, target_mm, tolerance) if area.sum() > 0 else float("nan")
-    if len(f) > max_faces:
-        keep = np.linspace(0, len(f) - 1, max_faces).astype(np.int64)
-        f, th = f[keep], th[keep]
     tri = v[f]  # (f, 3, 3)
-    diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
-    tri, th = _split_large(tri, th, max_edge=diag / 40.0, budget=max(max_faces, len(tri)))
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    frac = within_fraction(th, area, target_mm, tolerance) if area.sum() > 0 else float("nan")
     normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     nn = np.linalg.norm(normals, axis=1, keepdims=True)
     normals = np.divide(normals, nn, out=np.zeros_like(normals), where=nn > 0)
@@ -262,20 +237,19 @@ def plot_part_film(
     for i, (label, elev, azim) in enumerate(panels):
         ax = fig.add_subplot(gs[0, i])
         m = _view_matrix(elev, azim)
-        p = tri @ m.T  # (f, 3, 3): screen x, y, depth
-        order = np.argsort(p[:, :, 2].mean(axis=1))  # far to near
+        p = tri @ m.T  # (f, 3, 3): screen x, y, depth (towards the viewer)
         shade = 0.45 + 0.55 * np.abs(normals @ m[2])  # two-sided Lambert, light from the viewer
         colours = np.clip(base * shade[:, None], 0.0, 1.0)
-        ax.add_collection(
-            PolyCollection(
-                p[order, :, :2], facecolors=colours[order], edgecolors=colours[order], linewidths=0.15,
-                antialiased=False,
-            )
-        )
         lo, hi = p[:, :, :2].reshape(-1, 2).min(axis=0), p[:, :, :2].reshape(-1, 2).max(axis=0)
         pad = 0.03 * float(max(hi - lo))
-        ax.set_xlim(lo[0] - pad, hi[0] + pad)
-        ax.set_ylim(lo[1] - pad, hi[1] + pad)
+        lo, hi = lo - pad, hi + pad
+        size = RENDER_SUPERSAMPLE * resolution_px / float(max(hi - lo))  # pixels per mm
+        w_px, h_px = (max(1, int(round(float(e) * size))) for e in (hi - lo))
+        xy = np.stack([(p[:, :, 0] - lo[0]) * size, (hi[1] - p[:, :, 1]) * size], axis=-1)
+        image = downsample(rasterize(xy, p[:, :, 2], colours, w_px, h_px), RENDER_SUPERSAMPLE)
+        ax.imshow(image, extent=(lo[0], hi[0], lo[1], hi[1]), interpolation="antialiased", origin="upper")
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
         ax.set_aspect("equal")
         ax.set_axis_off()
         ax.set_title(label, fontsize=10)
