@@ -2,8 +2,8 @@
 
 `rasterize` fills the pixels whose centres lie inside a triangle (inclusive edges, so a closed mesh leaves
 no cracks) with the triangle's colour, keeping at each pixel the triangle nearest the viewer. Numpy
-only, in chunks of triangles so that the (triangle, pixel) candidates stay bounded; about 0.1 s for 100 k
-triangles on a 1000 x 1000 image. It replaces a painter's-algorithm PolyCollection, which sorted whole
+only, in chunks of triangles so that the (triangle, pixel) candidates stay bounded; about 0.15 s for an
+82 k-triangle sphere on a 640 x 640 image. It replaces a painter's-algorithm PolyCollection, which sorted whole
 triangles (wrong where long triangles overlap) and cost about 1 s per view on the chair.
 """
 
@@ -51,7 +51,16 @@ def rasterize(xy_px: np.ndarray, depth: np.ndarray, colours: np.ndarray, width: 
     count = nx * ny
     a, b, c = xy[:, 0], xy[:, 1], xy[:, 2]
     area2 = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
-    live = np.flatnonzero((count > 0) & (np.abs(area2) > 1e-12))
+    live = (count > 0) & (np.abs(area2) > 1e-12)
+    inv = np.divide(1.0, area2, out=np.zeros_like(area2), where=live)
+    # the barycentric weights of a point and its depth are affine in (x, y): per triangle, the planes
+    # w = p x + q y + r of wa (opposite vertex a), wb and z
+    pa, qa, ra = (b[:, 1] - c[:, 1]) * inv, (c[:, 0] - b[:, 0]) * inv, (b[:, 0] * c[:, 1] - b[:, 1] * c[:, 0]) * inv
+    pb, qb, rb = (c[:, 1] - a[:, 1]) * inv, (a[:, 0] - c[:, 0]) * inv, (c[:, 0] * a[:, 1] - c[:, 1] * a[:, 0]) * inv
+    dza, dzb = z[:, 0] - z[:, 2], z[:, 1] - z[:, 2]
+    pz, qz = pa * dza + pb * dzb, qa * dza + qb * dzb
+    rz = z[:, 2] + ra * dza + rb * dzb
+    live = np.flatnonzero(live)
     # chunks of consecutive live triangles holding about CHUNK_CANDIDATES candidates each
     ends = np.cumsum(count[live])
     cuts = np.searchsorted(ends, np.arange(CHUNK_CANDIDATES, ends[-1] if len(ends) else 0, CHUNK_CANDIDATES))
@@ -65,15 +74,11 @@ def rasterize(xy_px: np.ndarray, depth: np.ndarray, colours: np.ndarray, width: 
         px = j0[tri] + k % w
         py = i0[tri] + k // w
         cx, cy = px + 0.5, py + 0.5
-        inv = 1.0 / area2[tri]
-        ta, tb, tc = a[tri], b[tri], c[tri]
-        # barycentric weights of the pixel centre (signed areas over the triangle's)
-        wa = ((tb[:, 0] - cx) * (tc[:, 1] - cy) - (tb[:, 1] - cy) * (tc[:, 0] - cx)) * inv
-        wb = ((tc[:, 0] - cx) * (ta[:, 1] - cy) - (tc[:, 1] - cy) * (ta[:, 0] - cx)) * inv
-        wc = 1.0 - wa - wb
-        inside = (wa >= -INSIDE_EPS) & (wb >= -INSIDE_EPS) & (wc >= -INSIDE_EPS)
+        wa = pa[tri] * cx + qa[tri] * cy + ra[tri]
+        wb = pb[tri] * cx + qb[tri] * cy + rb[tri]
+        inside = (wa >= -INSIDE_EPS) & (wb >= -INSIDE_EPS) & (wa + wb <= 1.0 + INSIDE_EPS)
         tri, pix = tri[inside], (py * width + px)[inside]
-        zz = wa[inside] * z[tri, 0] + wb[inside] * z[tri, 1] + wc[inside] * z[tri, 2]
+        zz = pz[tri] * cx[inside] + qz[tri] * cy[inside] + rz[tri]
         np.maximum.at(zbuf, pix, zz)
         win = zz >= zbuf[pix]
         image[pix[win]] = col[tri[win]]
