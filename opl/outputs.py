@@ -18,7 +18,6 @@ from .report import build_report
 
 #: Motion samples per second kept in the recording (the simulation runs at 250 Hz).
 RECORDING_RATE_HZ = 25.0
-PLOT_NAMES = ("thickness_histogram.png", "film.png")
 COATING_COLUMNS = ("x_mm", "y_mm", "z_mm", "nx", "ny", "nz", "area_mm2", "thickness_mm")
 
 
@@ -139,35 +138,44 @@ def write_film_plots(scene, part, coating, out_dir: Path) -> dict[str, Path]:
     }
 
 
-class _PlotJob:
-    """The film plots, drawn in a forked child process while the parent writes the recording (matplotlib
-    is the slowest writer; on two cores this takes it off the critical path). Where fork is not
-    available, or the child fails, the plots are drawn here instead (so an error surfaces as usual)."""
+class _ForkedWriters:
+    """Writers run in a forked child process while the parent writes the rest (on two cores, half the
+    output time): `writers` is a list of callables, each writing its files and returning {name: path}.
+    Where fork is not available, or the child fails, they run here instead on join (so an error surfaces
+    as usual). Each writer writes atomically, so a failed child leaves no partial file."""
 
-    def __init__(self, result, out_dir: Path):
+    def __init__(self, writers):
         import multiprocessing as mp
 
-        self.args = (result.scene, result.plan.part, result.coating, out_dir)
-        self.names = {name: out_dir / name for name in PLOT_NAMES}
+        self.writers = list(writers)
         self.process = None
-        if "fork" in mp.get_all_start_methods() and (os.cpu_count() or 1) > 1:
+        self.queue = None
+        if self.writers and "fork" in mp.get_all_start_methods() and (os.cpu_count() or 1) > 1:
+            ctx = mp.get_context("fork")
             sys.stdout.flush()  # else the child would print the parent's buffered text again
             sys.stderr.flush()
-            self.process = mp.get_context("fork").Process(target=_plot_child, args=self.args, daemon=True)
+            self.queue = ctx.SimpleQueue()
+            self.process = ctx.Process(target=_run_writers, args=(self.writers, self.queue), daemon=True)
             self.process.start()
 
     def join(self) -> dict[str, Path]:
         if self.process is not None:
             self.process.join()
-            if self.process.exitcode == 0:
-                return dict(self.names)
-        return write_film_plots(*self.args)
+            if self.process.exitcode == 0 and not self.queue.empty():
+                return {name: Path(path) for name, path in self.queue.get().items()}
+        written: dict[str, Path] = {}
+        for writer in self.writers:
+            written.update(writer())
+        return written
 
 
-def _plot_child(scene, part, coating, out_dir) -> None:
+def _run_writers(writers, queue) -> None:
     try:
-        write_film_plots(scene, part, coating, out_dir)
-    except BaseException:  # the parent draws them again and reports the error
+        written: dict[str, str] = {}
+        for writer in writers:
+            written.update({name: str(path) for name, path in writer().items()})
+        queue.put(written)
+    except BaseException:  # the parent runs them again and reports the error
         os._exit(1)
 
 
@@ -178,18 +186,21 @@ def write_outputs(result, out_dir: Path, *, recording: bool = True, plots: bool 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     robot = result.robot
-    plot_job = _PlotJob(result, out_dir) if plots else None  # first: it is the longest to write
-    written = {
-        "trajectory.csv": write_trajectory_csv(out_dir / "trajectory.csv", robot, result.trajectory),
-        "executed.csv": write_execution_csv(out_dir / "executed.csv", robot, result.execution),
-        "coating.csv": write_coating_csv(out_dir / "coating.csv", result.coating),
-    }
+    # the child: the plots, coating.csv and trajectory.csv; here: executed.csv and the recording (about
+    # even on the chair); first, as the child's share is the longer one to start
+    child = [
+        lambda: {"trajectory.csv": write_trajectory_csv(out_dir / "trajectory.csv", robot, result.trajectory)},
+        lambda: {"coating.csv": write_coating_csv(out_dir / "coating.csv", result.coating)},
+    ]
+    if plots:
+        child.append(lambda: write_film_plots(result.scene, result.plan.part, result.coating, out_dir))
+    job = _ForkedWriters(child)
+    written = {"executed.csv": write_execution_csv(out_dir / "executed.csv", robot, result.execution)}
     if recording:
         from .recording import write_recording
 
         written["recording.rrd"] = write_recording(run_recording_data(result), out_dir / "recording.rrd")
-    if plot_job is not None:
-        written.update(plot_job.join())
+    written.update(job.join())
     report = build_report(result)
     report["outputs"] = sorted(list(written) + ["report.json"])
     written["report.json"] = write_json(out_dir / "report.json", report)

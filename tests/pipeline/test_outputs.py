@@ -1,0 +1,40 @@
+"""The forked output writers: what the child writes is what the parent would, and a failure surfaces."""
+
+import os
+
+import pytest
+
+from opl import outputs
+from opl.atomic import atomic_open
+from opl.errors import ConfigError
+
+
+def _writer(path, text):
+    def write():
+        with atomic_open(path, "w") as fh:
+            fh.write(text)
+        return {path.name: path}
+
+    return write
+
+
+def test_child_writes_the_files_and_reports_them(tmp_path):
+    job = outputs._ForkedWriters([_writer(tmp_path / "a.txt", "a"), _writer(tmp_path / "b.txt", "b")])
+    if (os.cpu_count() or 1) > 1:
+        assert job.process is not None
+    got = job.join()
+    assert got == {"a.txt": tmp_path / "a.txt", "b.txt": tmp_path / "b.txt"}
+    assert (tmp_path / "a.txt").read_text() == "a" and (tmp_path / "b.txt").read_text() == "b"
+
+
+def test_a_failing_writer_is_run_again_here_and_its_error_surfaces(tmp_path):
+    calls = []
+
+    def bad():
+        calls.append(os.getpid())
+        raise ConfigError("bad writer")
+
+    job = outputs._ForkedWriters([_writer(tmp_path / "a.txt", "a"), bad])
+    with pytest.raises(ConfigError, match="bad writer"):
+        job.join()
+    assert calls == [os.getpid()]  # the parent's own try (the child's is not seen here)
