@@ -24,13 +24,19 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
-import trimesh
-from scipy.spatial.transform import Rotation
+# one BLAS thread, as `opl` runs (opl.cli): OpenBLAS's threads on the engine's small batched products only
+# add CPU time, which is what this bench compares
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
+import trimesh  # noqa: E402
+from scipy.spatial.transform import Rotation  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
