@@ -57,11 +57,12 @@ no room a batch dedupes its own casts. The only approximation left is a shadow t
 leaves again between two key poses; measured against a ray for every (pose, sample): identical film on
 the tests' plate scene, 1e-8 of the peak film on the bench's seat, with 30 % of the rays.
 
-Speed (tools/bench_coating.py --repeat 3, CPU time, on a shared 2-core machine under heavy load, against a
-loop over the same quadrature poses that calls `deposition_rate` for every sample, plus an Embree ray per
-painted pair with occlusion): panel 30x without occlusion, 32x with (no rays: every face is on the hull);
-seat 22x without (0.16 s: 2.7 M candidate pairs, 1.4 M painted), 11x with (0.38 s: 0.42 M rays at key
-poses, about 0.1 s of Embree, and the cache look-ups for the 1.4 M painted pairs that need a ray).
+Speed (tools/bench_coating.py --repeat 5, CPU time, idle 2-core machine, one BLAS thread, against a loop
+over the same quadrature poses that calls `deposition_rate` for every sample, plus an Embree ray per
+painted pair with occlusion): panel 24x without occlusion, 25x with (no rays: every face is on the hull);
+seat 16x without (0.14 s: 2.7 M candidate pairs, 1.4 M painted), 8.8x with (0.28 s: 0.42 M rays at key
+poses, about 0.07 s of Embree, and the cache look-ups for the 1.4 M painted pairs that need a ray).
+Against a loop over the 250 Hz execution record's poses: 320x on the panel, 177x / 85x on the seat.
 """
 
 from __future__ import annotations
