@@ -493,6 +493,18 @@ class _Level:
     sin_spread: np.ndarray
     total: np.ndarray  # (k, 3) sum of the members' normals
 
+    @classmethod
+    def of(cls, center, radius, mean, cos_spread, total) -> "_Level":
+        """From row-major centres (k, 3) and mean normals (k, 3); the radii padded for rounding."""
+        return cls(
+            center=np.ascontiguousarray(center.T),
+            radius=radius * (1 + 1e-9) + 1e-9,
+            normal=np.ascontiguousarray(mean.T),
+            cos_spread=cos_spread,
+            sin_spread=np.sqrt(1 - cos_spread**2),
+            total=total,
+        )
+
 
 def _normal_cone(total: np.ndarray, min_cos, members: int) -> tuple[np.ndarray, np.ndarray]:
     """Mean unit normal from the normal sums (k, 3) (zero where they cancel) and the cosine of the
@@ -540,14 +552,7 @@ class _SampleTree:
         total = nrm.sum(axis=1)
         cos_spread, mean = _normal_cone(total, lambda m: np.einsum("lkj,lj->lk", nrm, m).min(axis=1),
                                              pts.shape[1])
-        return _Level(
-            center=np.ascontiguousarray(center.T),
-            radius=radius * (1 + 1e-9) + 1e-9,
-            normal=np.ascontiguousarray(mean.T),
-            cos_spread=cos_spread,
-            sin_spread=np.sqrt(1 - cos_spread**2),
-            total=total,
-        )
+        return _Level.of(center, radius, mean, cos_spread, total)
 
     @staticmethod
     def _parent_bounds(child: _Level, branching: int) -> _Level:
@@ -572,14 +577,7 @@ class _SampleTree:
             return np.cos(np.minimum(ang.max(axis=1), np.pi))
 
         cos_spread, mean = _normal_cone(total, widest, branching * 16)
-        return _Level(
-            center=np.ascontiguousarray(center.T),
-            radius=radius * (1 + 1e-9) + 1e-9,
-            normal=np.ascontiguousarray(mean.T),
-            cos_spread=cos_spread,
-            sin_spread=np.sqrt(1 - cos_spread**2),
-            total=total,
-        )
+        return _Level.of(center, radius, mean, cos_spread, total)
 
 # --------------------------------------------------------------------------------------------------
 # occlusion
