@@ -27,11 +27,13 @@ tree: leaves of LEAF_SIZE consecutive samples, BRANCHING children per node, each
 sphere and a normal cone (exact per leaf; a parent's bound the child spheres and cones). GROUP_SIZE
 consecutive poses walk the tree together (their middle pose, the spheres grown by the group's apex spread
 and rotation), dropping nodes that miss the footprint's cone (elliptic, with a CONE_MARGIN margin;
-rectangular for an unknown gun type) or whose samples all face away; the surviving leaves are then tested
-per pose. A level whose expansion would exceed max_floats / 40 pairs is expanded in halves. Exact test:
-one batched 4 x 8 matrix product per (pose, leaf) maps the leaf's (point, 1, normal, n . s) to the gun-frame
-x, y, h and g = (apex - s) . n (rotation-invariant: facing iff g > 0, cos(eta) = g / |apex - s|); the
-pairs behind the gun, outside the cone or facing away are dropped and the rest get the law of
+rectangular for an unknown gun type) or whose samples all face away. A level whose expansion would exceed max_floats / 40 pairs is expanded
+in halves. Exact test: every pose of a group meets every sample of the group's surviving leaves in one
+dense matrix product (4 P, 8) @ (8, leaves x LEAF_SIZE), which maps each sample's (point, 1, normal,
+n . s) to the gun-frame x, y, h (pre-scaled so the cone test is x^2 + y^2 <= h^2) and g = (apex - s) . n
+(rotation-invariant: facing iff g > 0, cos(eta) = g / |apex - s|); about a third of the candidates are
+hits, and one product per group was cheaper than a per-pose leaf test with a gather per (pose, leaf) pair
+(0.12 against 0.14 s on the seat). The pairs behind the gun, outside the cone or facing away are dropped and the rest get the law of
 `opl.deposition.rate_in_gun_frame` in the form q(x H / h, y H / h) H^2 g / h^3 (the double-beta footprint
 inlined): the law is invariant under rigid motion, so this equals the per-pose call (the tests compare
 with the public law to 1e-13 and with a per-pose loop to 1e-12). Batches hold about _BATCH_PAIRS pairs
@@ -59,10 +61,10 @@ the tests' plate scene, 1e-8 of the peak film on the bench's seat, with 30 % of 
 
 Speed (tools/bench_coating.py --repeat 5, CPU time, idle 2-core machine, one BLAS thread, against a loop
 over the same quadrature poses that calls `deposition_rate` for every sample, plus an Embree ray per
-painted pair with occlusion): panel 24x without occlusion, 25x with (no rays: every face is on the hull);
-seat 16x without (0.14 s: 2.7 M candidate pairs, 1.4 M painted), 8.8x with (0.28 s: 0.42 M rays at key
+painted pair with occlusion): panel 25x without occlusion, 27x with (no rays: every face is on the hull);
+seat 17x without (0.12 s: 4.4 M candidates, 1.4 M painted), 9.0x with (0.27 s: 0.42 M rays at key
 poses, about 0.07 s of Embree, and the cache look-ups for the 1.4 M painted pairs that need a ray).
-Against a loop over the 250 Hz execution record's poses: 320x on the panel, 177x / 85x on the seat.
+Against a loop over the 250 Hz execution record's poses: 330x on the panel, 191x / 86x on the seat.
 """
 
 from __future__ import annotations
@@ -536,6 +538,9 @@ class _SampleTree:
         n_dot_p = np.einsum("lkj,lkj->lj", self.normals, self.points)
         self.operand = np.ascontiguousarray(np.concatenate(
             [self.points, np.ones((n_leaves, 1, leaf_size)), self.normals, n_dot_p[:, None, :]], axis=1))
+        # the same, one column per leaf sample (8, leaves x L), and the sample ids in that order
+        self.operand_t = np.ascontiguousarray(self.operand.transpose(1, 0, 2).reshape(8, -1))
+        self.sample_flat = self.sample_id.reshape(-1)
         self.leaf_size = leaf_size
         self.branching = branching
         levels = [self._leaf_bounds(samples.points_mm[idx].reshape(n_leaves, leaf_size, 3),
@@ -784,6 +789,11 @@ class _Engine:
         rows[:, :3, 3] = -np.einsum("mi,mij->mj", quad.apex_mm, quad.frames)
         rows[:, 3, 4:7] = quad.apex_mm
         rows[:, 3, 7] = -1.0
+        # rows scaled so that the cone test needs no further products: elliptic x'^2 + y'^2 <= h'^2 with
+        # x' = x tb, y' = y ta, h' = h ta tb; rectangular |x'|, |y'| <= h' with x' = x / ta, y' = y / tb
+        self.row_scale = (np.array([self.tb, self.ta, self.ta * self.tb]) if self.elliptic
+                          else np.array([1.0 / self.ta, 1.0 / self.tb, 1.0]))
+        rows[:, :3] *= self.row_scale[None, :, None]
         self.pose_rows = rows
         self.beta = isinstance(gun, EllipticalBetaGun)
         self.occluder = occluder
@@ -882,11 +892,10 @@ class _Engine:
         away = (cos_phi < cs) & (dist * (cos_phi * cs + sin_phi * ss) + r < 0)
         return inside & ~away
 
-    def _leaf_pairs(self, groups: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-        """(pose, leaf) pairs that survive the tree walk for the given pose groups, in slices of at most
-        batch_pairs / L pairs, in group order. The walk runs per group (its middle pose, the sphere grown
-        by the group's spread) down to the leaves, then per pose on the leaves; a level whose expansion would
-        hold more than max_pairs / L pairs is expanded in halves."""
+    def _leaf_pairs(self, groups: np.ndarray) -> list[tuple[int, np.ndarray]]:
+        """(group, its leaves) that survive the tree walk for the given pose groups, in group order. The
+        walk runs per group (its middle pose, the sphere grown by the group's spread) down to the leaves;
+        a level whose expansion would hold more than max_pairs / L pairs is expanded in halves."""
         top = len(self.tree.levels[0].radius)
         out: list[tuple[np.ndarray, np.ndarray]] = []
         self._descend(0, np.repeat(groups, top), np.tile(np.arange(top), len(groups)), out)
@@ -916,35 +925,52 @@ class _Engine:
             ok = child < len(levels[depth + 1].radius)
             self._descend(depth + 1, group[ok], child[ok], out)
             return
-        # per pose on the leaves
-        counts = self.group_stop[group] - self.group_start[group]
-        first = np.cumsum(counts) - counts
-        pose = np.repeat(self.group_start[group] - first, counts) + np.arange(counts.sum())
-        leaf = np.repeat(node, counts)
-        keep = self._node_test(levels[-1], pose, leaf)
-        pose, leaf = pose[keep], leaf[keep]
-        batch = max(1, self.batch_pairs // self.tree.leaf_size)
-        out.extend((pose[a : a + batch], leaf[a : a + batch]) for a in range(0, len(leaf), batch))
+        # the leaves each group reached, in group order: every pose of the group meets every one of them
+        # in one dense product (`_deposit_group`; cheaper than a per-pose leaf test and a gather per pair)
+        cut = np.flatnonzero(np.diff(group)) + 1
+        for g, leaves in zip(group[np.r_[0, cut]] if len(group) else (), np.split(node, cut)):
+            out.append((int(g), leaves))
 
     # ---- deposition --------------------------------------------------------------------------------
 
-    def _deposit(self, pose: np.ndarray, leaf: np.ndarray) -> None:
-        """Add the film of the (pose, leaf) pairs: exact cull in the gun frame, then the deposition law on
-        the surviving (pose, sample) pairs, each in its own gun frame (apex 0, identity frame)."""
+    def _deposit_group(self, group: int, leaves: np.ndarray) -> None:
+        """Add the film of every pose of a group at the samples of its leaves, in slices of about
+        batch_pairs (pose, leaf) pairs: one matrix product (4 P, 8) @ (8, leaves x L) gives every pair's
+        gun-frame x, y, h and g = (apex - s) . n; the exact cull, then the deposition law on the
+        surviving (pose, sample) pairs, each in its own gun frame (apex 0, identity frame)."""
+        a, b = int(self.group_start[group]), int(self.group_stop[group])
+        rows = self.pose_rows[a:b].reshape(-1, 8)
+        step = max(1, self.batch_pairs // (b - a))
+        for i in range(0, len(leaves), step):
+            self._deposit(a, b - a, rows, leaves[i:i + step])
+
+    def _deposit(self, first_pose: int, poses: int, rows: np.ndarray, leaves: np.ndarray) -> None:
         tree = self.tree
         L = tree.leaf_size
-        res = np.matmul(self.pose_rows[pose], tree.operand[leaf])  # (q, 4, L): x, y, h, g = (apex - s) . n
-        x, y, h, g = res[:, 0], res[:, 1], res[:, 2], res[:, 3]
-        hit = np.flatnonzero(((h > 1e-9) & (g > 0) & self._inside(x, y, h)).ravel())
+        cols = (leaves[:, None] * L + np.arange(L)).ravel()
+        width = len(cols)
+        res = rows @ tree.operand_t[:, cols]  # (4 P, width): per pose, rows x, y, h, g
+        flat = res.reshape(-1)
+        res = res.reshape(poses, 4, width)
+        x, y, h, g = res[:, 0], res[:, 1], res[:, 2], res[:, 3]  # x, y, h scaled (row_scale)
+        sx, sy, sh = self.row_scale
+        if self.elliptic:
+            r2 = x * x
+            r2 += y * y
+            cone = r2 <= h * h
+        else:
+            cone = (np.abs(x) <= h) & (np.abs(y) <= h)
+        cone &= h > 1e-9 * sh
+        cone &= g > 0
+        hit = np.flatnonzero(cone.ravel())
         if len(hit) == 0:
             return
-        row = hit // L
-        col = hit - row * L
-        pose_k = pose[row]
-        sid = tree.sample_id[leaf[row], col]
-        at = row * (4 * L) + col
-        flat = res.reshape(-1)
-        rate = self._rate(flat[at], flat[at + L], flat[at + 2 * L], flat[at + 3 * L])
+        row = hit // width
+        col = hit - row * width
+        pose_k = first_pose + row
+        sid = tree.sample_flat[cols[col]]
+        at = row * (4 * width) + col
+        rate = self._rate(flat[at] / sx, flat[at + width] / sy, flat[at + 2 * width] / sh, flat[at + 3 * width])
         if self.occluder is not None:
             ray = np.flatnonzero(self.needs_ray[sid] & (rate > 0))
             if len(ray):
@@ -1083,9 +1109,9 @@ class _Engine:
             snaps[0] = self.film[:-1].copy()
         for a, b in zip(bounds[:-1], bounds[1:]):
             groups = np.arange(a, b)
-            for pose, leaf in self._leaf_pairs(groups):
-                if len(leaf):
-                    self._deposit(pose, leaf)
+            for group, leaves in self._leaf_pairs(groups):
+                if len(leaves):
+                    self._deposit_group(group, leaves)
             if b in cuts:
                 snaps[int(b)] = self.film[:-1].copy()
             if progress is not None:
