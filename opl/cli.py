@@ -10,6 +10,10 @@ import argparse
 import importlib
 import os
 import sys
+import time
+
+#: When the command line started (before the commands' imports): `opl run` reports its whole time from here.
+STARTED_S = time.perf_counter()
 
 # One BLAS thread unless the user says otherwise: OPL's matrices are small (the speed fit's least squares,
 # 3000 x 40 products), where OpenBLAS's threads cost more than they give (measured on the chair plan:

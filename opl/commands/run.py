@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 
 from ..errors import ConfigError
@@ -18,7 +19,7 @@ def add_parser(sub) -> None:
     p.set_defaults(run=run)
 
 
-def summary_lines(report: dict, out_dir: Path) -> list[str]:
+def summary_lines(report: dict, out_dir: Path, whole_run_s: float | None = None) -> list[str]:
     th, thc, paint = report["thickness"], report["thickness_covered"], report["paint"]
     tol = th["tolerance"]
 
@@ -41,7 +42,10 @@ def summary_lines(report: dict, out_dir: Path) -> list[str]:
         ("unreachable strokes", str(len(report["unreachable_strokes"]))),
         ("slowed strokes", str(len(report["speed_shortfalls"]))),
         ("collisions", f"{report['collisions']['count']} samples within {report['collisions']['margin_mm']:g} mm"),
-        ("wall time", f"{report['timing_s']['total']:.1f} s ({report['timing_s']['cycle_to_wall_ratio']}x the cycle)"),
+        ("wall time", f"{report['timing_s']['total']:.1f} s plan to film ({report['timing_s']['cycle_to_wall_ratio']}x "
+                      f"the cycle)" + ("" if whole_run_s is None else
+                                       f"; {whole_run_s:.1f} s with start-up and outputs "
+                                       f"({report['cycle_time_s'] / whole_run_s:.1f}x)")),
         ("outputs", str(out_dir)),
     ]
     width = max(len(k) for k, _ in rows)
@@ -59,8 +63,10 @@ def run(args) -> int:
         raise ConfigError(f"--out {out_dir}: exists and is not a folder")
     result = run_scene(scene, show_progress=not args.no_progress)
     written, report = write_outputs(result, out_dir, recording=not args.no_recording)
+    from ..cli import STARTED_S
+
     print(f"opl run {scene.name}:")
-    print("\n".join(summary_lines(report, out_dir)))
+    print("\n".join(summary_lines(report, out_dir, time.perf_counter() - STARTED_S)))
     for u in report["unreachable_strokes"][:10]:
         print(f"  unreachable: {u['reason']}", file=sys.stderr)
     if args.spawn and "recording.rrd" in written:
