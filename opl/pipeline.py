@@ -136,7 +136,7 @@ def film_over_time(gun, samples: SurfaceSamples, record: SprayRecord, frames: in
 
 def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FILM_FRAMES) -> RunResult:
     """Plan, time, execute and coat the scene's part (module docstring)."""
-    from .robot.collision import check_collisions
+    from .robot.collision import SelfClearance, check_collisions
     from .robot.execution import execute
     from .robot.kinematics import solve_toolpath
     from .robot.timing import time_joint_path
@@ -151,7 +151,8 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
         progress(1.0)
     mesh = planned.part.mesh
     with stage("kinematics", clock, show_progress) as progress:
-        joint_path = solve_toolpath(robot, planned.toolpath)
+        with SelfClearance(robot) as arm:  # strokes on branches where the arm keeps clear of itself
+            joint_path = solve_toolpath(robot, planned.toolpath, self_clear=arm.clear)
         progress(1.0)
     with stage("timing", clock, show_progress) as progress:
         trajectory = time_joint_path(robot, joint_path, part_mesh=mesh)

@@ -52,7 +52,8 @@ from .edges import (MIN_FACE_SPACINGS, ON_SURFACE_SPACINGS, SharpEdge, edge_stro
 from .errors import ConfigError, OplError, PlanningError
 from .part import Part, load_part
 from .raster import (TILTS_RAD, Candidate, PatchRaster, RasterOptions, Stroke, connections, corner_stroke,
-                     film_figures, fit_speeds, plan_patch, stroke_clear, stroke_influence, surface_tree, tilted)
+                     film_figures, fit_speeds, pitched, plan_patch, stroke_clear, stroke_influence, surface_tree,
+                     tilted)
 from .scene import Scene
 from .segmentation import Patch, PatchCountChoice, SegmentationParams, choose_patch_count, segment
 from .spacing import SpacingResult, optimise_spacing
@@ -157,7 +158,8 @@ class Plan:
             "speed_fit": None if self.speed_fit is None else self.speed_fit.as_dict(),
             "edges": [e.as_dict() for e in self.edges],
             "reach_tilts": [{"patch": f.patch, "stroke": f.stroke,
-                             "tilt_deg": None if f.tilt_rad is None else math.degrees(f.tilt_rad)}
+                             "tilt_deg": None if f.tilt_rad is None else math.degrees(f.tilt_rad),
+                             "pitch_deg": None if f.pitch_rad is None else math.degrees(f.pitch_rad)}
                             for f in self.reach_fixes],
             "sequence": {
                 "order": self.order.order.tolist(),
@@ -378,19 +380,23 @@ class SpeedFit:
 def robot_reach(scene: Scene):
     """A reach test for strokes from the scene's robot: a callable(stroke) -> bool, true when the
     robot's IK (opl.robot.kinematics.solve_toolpath) reaches the whole stroke on one branch within the
-    joint limits; None when the scene names no robot."""
+    joint limits with the arm clear of itself (opl.robot.collision.SelfClearance); None when the scene
+    names no robot."""
     if scene.robot.urdf is None:
         return None
     from .errors import KinematicsError
     from .pipeline import robot_for  # the robot stages import the planner: import them when used
+    from .robot.collision import shared_self_clearance
     from .robot.kinematics import solve_toolpath
 
     robot = robot_for(scene)
+    arm = shared_self_clearance(robot)
 
     def reach(stroke: Stroke) -> bool:
         seg = Segment("stroke", stroke.positions_mm, stroke.rotations, stroke.speed_mm_s, True, stroke.patch, 0)
         try:
-            return not solve_toolpath(robot, ToolPath((seg,))).unreachable
+            return not solve_toolpath(robot, ToolPath((seg,)), self_clear=arm.clear,
+                                      require_self_clear=True).unreachable
         except KinematicsError:
             return False
 
@@ -401,11 +407,12 @@ def robot_reach(scene: Scene):
 class ReachFix:
     """A stroke the robot could not reach along the surface normal: patch, stroke index (in the chosen
     candidate), the tilt used (rad, about the travel axis; None: none worked, the stroke is kept as it
-    was)."""
+    was), and the pitch (rad, about the footprint's long axis) where a pitch was needed instead."""
 
     patch: int
     stroke: int
     tilt_rad: float | None
+    pitch_rad: float | None = None
 
 
 def _reachable_rasters(rasters: tuple[PatchRaster, ...], reach, part: Part, tree, scene: Scene
@@ -422,13 +429,19 @@ def _reachable_rasters(rasters: tuple[PatchRaster, ...], reach, part: Part, tree
         for i, s in enumerate(strokes):
             if reach(s):
                 continue
-            fix = None
+            fix = pitch = None
             for tilt in TILTS_RAD[1:]:
                 cand = tilted(s, tilt, scene.standoff_mm)
                 if stroke_clear(part, tree, cand, scene.standoff_mm, p.min_nozzle_z_mm) and reach(cand):
                     strokes[i], fix, changed = cand, tilt, True
                     break
-            fixes.append(ReachFix(r.patch.index, i, fix))
+            if fix is None:  # then lean the spray along the travel (the wrist and gun move along the stroke)
+                for angle in TILTS_RAD[1:]:
+                    cand = pitched(s, angle, scene.standoff_mm)
+                    if stroke_clear(part, tree, cand, scene.standoff_mm, p.min_nozzle_z_mm) and reach(cand):
+                        strokes[i], fix, pitch, changed = cand, 0.0, angle, True
+                        break
+            fixes.append(ReachFix(r.patch.index, i, fix, pitch))
         if changed:
             conns = connections(strokes, best.pattern, best.plane.normal, p.approach_mm)
             cands = list(r.candidates)

@@ -1240,6 +1240,18 @@ def tilted(stroke: Stroke, tilt_rad: float, standoff_mm: float) -> Stroke:
     return replace(stroke, positions_mm=stroke.surface_mm - standoff_mm * z, rotations=rot)
 
 
+def pitched(stroke: Stroke, pitch_rad: float, standoff_mm: float) -> Stroke:
+    """The stroke with its spray axis pitched by pitch_rad about the footprint's long axis (x: the spray
+    leans along the travel direction y), aimed at the same surface points: lifts or lowers the nozzle and
+    the gun behind it on a stroke along a wall (a leg's face near the robot's base or the floor)."""
+    r = stroke.rotations
+    c, s_ = math.cos(pitch_rad), math.sin(pitch_rad)
+    z = c * r[:, :, 2] + s_ * r[:, :, 1]
+    y = np.cross(z, r[:, :, 0])
+    rot = np.stack([r[:, :, 0], y, z], axis=2)
+    return replace(stroke, positions_mm=stroke.surface_mm - standoff_mm * z, rotations=rot)
+
+
 def stroke_clear(part: Part, tree: cKDTree, stroke: Stroke, standoff_mm: float, min_z_mm: float = -math.inf) -> bool:
     """Whether every sample of the stroke keeps the nozzle and gun head clear of the part (`_blocked`,
     `_clear`, with the aim points taken as on the surface)."""

@@ -1,8 +1,15 @@
-"""Clearance of the arm and gun to the part and the floor along a joint trajectory.
+"""Clearance of the arm and gun to the part, the floor and themselves along a joint trajectory.
 
 PyBullet's getClosestPoints between each robot link and the part (a static concave mesh, world mm) and,
 optionally, the floor (the world's z = 0 plane), within a small margin. Keep the margin small (tens of
 mm): against a concave mesh PyBullet returns one point per triangle within it.
+
+Self-collision (`self_collision`, on by default in `check_collisions`): every pair of links with collision
+geometry that are not rigidly attached or joined by a joint, and that are clear of each other by more
+than the margin at the zero configuration (pairs the primitive geometry overlaps there by construction are
+left out, like an allowed-collision matrix; `self_pairs`), is checked at every checked sample; a contact
+is reported with obstacle "self:<other link>". The gun-off move planner (opl.robot.timing) avoids the
+part and the floor only; self contacts are reported, not re-planned.
 """
 
 from __future__ import annotations
@@ -19,6 +26,10 @@ from opl.robot.model import CLEARANCE_MARGIN_MM, RobotModel
 DEFAULT_MARGIN_MM = CLEARANCE_MARGIN_MM
 # Links that stand on the floor by construction (the base) are not checked against it.
 FLOOR_EXEMPT_LINKS = ("base_link",)
+#: Link pairs not checked for self-collision: ABB's joint limits keep the real arm's upper arm and forearm
+#: (joint 3) and forearm and flange (joint 5) apart, but the model's primitive boxes and cylinders overlap
+#: inside those limits (the upper-arm box meets the forearm tube from q3 = +0.5 rad).
+SELF_COLLISION_IGNORED = (("link_2", "link_4"), ("link_4", "link_6"))
 
 
 @dataclass(frozen=True)
@@ -31,15 +42,16 @@ class Contact:
     sample: int
     time_s: float
     link: str
-    obstacle: str  # "part" or "floor"
+    obstacle: str  # "part", "floor" or "self:<other link>"
     distance_mm: float
     point_mm: np.ndarray
 
     @property
     def message(self) -> str:
         state = "penetrates" if self.distance_mm < 0 else "is within"
-        return (f"t = {self.time_s:.3f} s (sample {self.sample}): {self.link} {state} the {self.obstacle} "
-                f"({self.distance_mm:+.1f} mm)")
+        other = f"link {self.obstacle[5:]} (self-collision)" if self.obstacle.startswith("self:") else \
+            f"the {self.obstacle}"
+        return f"t = {self.time_s:.3f} s (sample {self.sample}): {self.link} {state} {other} ({self.distance_mm:+.1f} mm)"
 
 
 @dataclass(frozen=True)
@@ -86,7 +98,7 @@ class ClearanceChecker:
     """
 
     def __init__(self, robot: RobotModel, part_mesh=None, floor: bool = True,
-                 margin_mm: float = DEFAULT_MARGIN_MM):
+                 margin_mm: float = DEFAULT_MARGIN_MM, self_collision: bool = False):
         if not margin_mm > 0:
             raise ConfigError(f"check_collisions: margin_mm = {margin_mm} must be > 0")
         self.margin_mm = float(margin_mm)
@@ -96,6 +108,38 @@ class ClearanceChecker:
         self._obstacles = [(oid, name) for oid, name in ((w.part_id, "part"), (w.floor_id, "floor"))
                            if oid is not None]
         self._last_hit: tuple[int, int] | None = None  # (obstacle body, link) of the last in_contact hit
+        self.self_pairs: tuple[tuple[int, int], ...] = self._self_pairs() if self_collision else ()
+
+    def _self_pairs(self) -> tuple[tuple[int, int], ...]:
+        """Link pairs to check for self-collision (module docstring)."""
+        w = self.world
+        c = w.client
+        n = pb.getNumJoints(w.robot_id, physicsClientId=c)
+        parent = {i: pb.getJointInfo(w.robot_id, i, physicsClientId=c)[16] for i in range(n)}
+        moving = {i: pb.getJointInfo(w.robot_id, i, physicsClientId=c)[2] != pb.JOINT_FIXED for i in range(n)}
+
+        def body(i: int) -> int:  # the link a link is rigidly attached to, up the fixed joints
+            while i >= 0 and not moving[i]:
+                i = parent[i]
+            return i
+
+        shaped = [i for i in range(-1, n)
+                  if pb.getCollisionShapeData(w.robot_id, i, physicsClientId=c)]
+        w.set_q(np.zeros(6))
+        pairs = []
+        for k, a in enumerate(shaped):
+            for b in shaped[k + 1:]:
+                ra, rb = body(a), body(b)
+                if ra == rb or (rb >= 0 and body(parent[rb]) == ra) or (ra >= 0 and body(parent[ra]) == rb):
+                    continue  # rigidly attached, or joined by one joint
+                names = {w.link_name.get(a), w.link_name.get(b)}
+                if any(names == set(pair) for pair in SELF_COLLISION_IGNORED):
+                    continue
+                if pb.getClosestPoints(w.robot_id, w.robot_id, self.margin_mm * MM, linkIndexA=a, linkIndexB=b,
+                                       physicsClientId=c):
+                    continue  # overlapping at the zero configuration by construction
+                pairs.append((a, b))
+        return tuple(pairs)
 
     def __enter__(self) -> "ClearanceChecker":
         return self
@@ -146,12 +190,62 @@ class ClearanceChecker:
             for link, p in sorted(best.items()):
                 out.append(Contact(int(sample), float(time_s), world.link_name.get(link, str(link)), name,
                                    float(p[8]) / MM, np.asarray(p[5]) / MM))
+        for a, b in self.self_pairs:
+            pts = pb.getClosestPoints(world.robot_id, world.robot_id, self.margin_mm * MM, linkIndexA=a,
+                                      linkIndexB=b, physicsClientId=world.client)
+            if pts:
+                p = min(pts, key=lambda p: p[8])
+                out.append(Contact(int(sample), float(time_s), world.link_name.get(a, str(a)),
+                                   f"self:{world.link_name.get(b, str(b))}", float(p[8]) / MM, np.asarray(p[5]) / MM))
         return out
 
 
+class SelfClearance:
+    """`clear(q)`: whether the arm keeps clear of itself (the self pairs of `ClearanceChecker`, within the
+    margin) at every configuration of q (m, 6) rad; for the IK's branch choice. A context manager."""
+
+    def __init__(self, robot: RobotModel, margin_mm: float = DEFAULT_MARGIN_MM):
+        self.checker = ClearanceChecker(robot, part_mesh=None, floor=False, margin_mm=margin_mm,
+                                        self_collision=True)
+
+    def __enter__(self) -> "SelfClearance":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.checker.close()
+
+    def clear(self, q) -> bool:
+        w = self.checker.world
+        d = self.checker.margin_mm * MM
+        for qi in np.atleast_2d(np.asarray(q, dtype=float)):
+            w.set_q(qi)
+            for a, b in self.checker.self_pairs:
+                if pb.getClosestPoints(w.robot_id, w.robot_id, d, linkIndexA=a, linkIndexB=b,
+                                       physicsClientId=w.client):
+                    return False
+        return True
+
+
+_SHARED: dict = {}
+
+
+def shared_self_clearance(robot: RobotModel, margin_mm: float = DEFAULT_MARGIN_MM) -> SelfClearance:
+    """One SelfClearance per robot model and margin for the whole process (its PyBullet client is
+    closed at exit): for callers that ask many small questions, like the planner's reach test."""
+    key = (str(robot.urdf_path), float(margin_mm))
+    if key not in _SHARED:
+        import atexit
+
+        arm = _SHARED[key] = SelfClearance(robot, margin_mm)
+        atexit.register(arm.checker.close)
+    return _SHARED[key]
+
+
 def check_collisions(robot: RobotModel, time_s, q, part_mesh=None, floor: bool = True,
-                     margin_mm: float = DEFAULT_MARGIN_MM, stride: int = 1) -> CollisionReport:
-    """Check robot links against the part and floor at every `stride`-th sample (and the last).
+                     margin_mm: float = DEFAULT_MARGIN_MM, stride: int = 1,
+                     self_collision: bool = True) -> CollisionReport:
+    """Check robot links against the part, the floor and (self_collision) each other at every `stride`-th
+    sample (and the last).
 
     time_s (n,) s and q (n, 6) rad (e.g. JointTrajectory.time_s, .q); part_mesh: a trimesh-like mesh
     (vertices (v, 3) world mm, faces (f, 3)) or None.
@@ -166,7 +260,8 @@ def check_collisions(robot: RobotModel, time_s, q, part_mesh=None, floor: bool =
     if len(q) and samples[-1] != len(q) - 1:
         samples = np.append(samples, len(q) - 1)
     contacts: list[Contact] = []
-    with ClearanceChecker(robot, part_mesh=part_mesh, floor=floor, margin_mm=margin_mm) as checker:
+    with ClearanceChecker(robot, part_mesh=part_mesh, floor=floor, margin_mm=margin_mm,
+                          self_collision=self_collision) as checker:
         for i in samples:
             contacts += checker.contacts(q[i], int(i), float(t[i]))
     return CollisionReport(tuple(contacts), samples, float(margin_mm))

@@ -456,14 +456,24 @@ def _fits(robot: RobotModel, prep: _Prepared, q_near: np.ndarray | None) -> list
     return [_fit_branch(robot, prep.ik.joints[:, b, :], b, q_near) for b in range(N_BRANCHES)]
 
 
-def _choose(fits: list[tuple[bool, _BranchFit]], q_near: np.ndarray, branch: int | None):
-    """Best (flip, fit): on `branch` if it fits, else any; most comfortable, then nearest q_near."""
+def _choose(fits: list[tuple[bool, _BranchFit]], q_near: np.ndarray, branch: int | None, self_clear=None):
+    """Best (flip, fit): on `branch` if it fits, else any; most comfortable, then nearest q_near. With
+    `self_clear` (a callable q (m, 6) -> bool), the best one that keeps the arm clear of itself, in that
+    order; where none does, the best one all the same (the collision check reports it)."""
     ok = [(fl, f) for fl, f in fits if f.ok]
-    on_branch = [(fl, f) for fl, f in ok if f.branch == branch]
-    pool = on_branch or ok
-    if not pool:
+    if not ok:
         return None
-    return max(pool, key=lambda c: (c[1].score, -float(np.linalg.norm(c[1].q[0] - q_near))))
+
+    def key(c):
+        return (c[1].score, -float(np.linalg.norm(c[1].q[0] - q_near)))
+
+    on_branch = sorted((c for c in ok if c[1].branch == branch), key=key, reverse=True)
+    ordered = on_branch + sorted((c for c in ok if c[1].branch != branch), key=key, reverse=True)
+    if self_clear is not None:
+        for c in ordered:
+            if self_clear(c[1].q):
+                return c
+    return ordered[0]
 
 
 def _same_pose(seg_a: Segment, ka: int, kb: int, seg_b: Segment | None = None) -> bool:
@@ -555,7 +565,8 @@ def turn_is_lifted(segment: Segment, tol_mm: float = CORNER_TOLERANCE_MM) -> boo
 
 def solve_toolpath(robot: RobotModel, toolpath: ToolPath, q_start=None, symmetric_footprint: bool = True,
                    max_step_mm: float = DEFAULT_MAX_STEP_MM,
-                   max_step_rad: float = DEFAULT_MAX_STEP_RAD) -> JointPath:
+                   max_step_rad: float = DEFAULT_MAX_STEP_RAD, self_clear=None,
+                   require_self_clear: bool = False) -> JointPath:
     """Solve the IK of `toolpath` (world poses, mm): every stroke densely on one branch, and the
     waypoints of the gun-off segments (module docstring) on the neighbouring strokes' branches.
 
@@ -564,8 +575,12 @@ def solve_toolpath(robot: RobotModel, toolpath: ToolPath, q_start=None, symmetri
     turned half a turn about its spray axis (x, y -> -x, -y), which leaves a symmetric spray footprint
     unchanged; `SegmentJoints.flipped` says where, and its rotations are the gun's actual ones. Turns
     in the gun plane are not solved: the timing joins the strokes on either side directly. Unreachable
-    strokes and waypoints are listed in `JointPath.unreachable` and left out. Raises KinematicsError when
-    no stroke can be reached.
+    strokes and waypoints are listed in `JointPath.unreachable` and left out. self_clear: a callable
+    q (m, 6) -> bool (`opl.robot.collision.SelfClearance.clear`); where given, each stroke takes the
+    preferred branch on which the arm keeps clear of itself over the whole stroke (the patch's branch
+    first), and only where none does the preferred one (or, with require_self_clear, the stroke is
+    unreachable: "every branch that reaches it runs the arm into itself"). Raises KinematicsError when no
+    stroke can be reached.
     """
     q_home = robot.home_q_rad if q_start is None else np.asarray(q_start, dtype=float)
     segments = toolpath.segments
@@ -617,9 +632,16 @@ def solve_toolpath(robot: RobotModel, toolpath: ToolPath, q_start=None, symmetri
     q_prev = q_home
     for i in stroke_idx:
         cands = [(fl, f) for fl in flips for f in _fits(robot, preps[i, fl], q_prev)]
-        pick = _choose(cands, q_prev, patch_branch[segments[i].patch])
+        pick = _choose(cands, q_prev, patch_branch[segments[i].patch], self_clear)
         if pick is None:
             unreachable[i] = _unreachable(robot, preps[i, False], [f for _, f in cands])
+            continue
+        if require_self_clear and self_clear is not None and not self_clear(pick[1].q):
+            seg = segments[i]
+            n = len(seg.positions_mm)
+            why = "every branch that reaches it runs the arm into itself (self-collision)"
+            unreachable[i] = UnreachableSegment(i, seg.kind, seg.patch, seg.stroke, tuple(range(n)), why,
+                                                np.zeros(n, dtype=bool), (why,) * n)
             continue
         solved[i] = _to_joints(preps[i, pick[0]], pick[1], pick[0])
         q_prev = pick[1].q[-1]

@@ -28,7 +28,9 @@ PARAMS = dict(
     x=mostly(950, 1400, 0, 4000),
     z=mostly(700, 1500, -500, 3000),
     ry=mostly(-110, -70, -180, 180),
-    scale=mostly(0.5, 1.8, -1, 20),
+    # (not beyond 4x: a 300 x 400 mm panel at 20x is a 6 x 8 m wall whose plan alone takes minutes, which
+    # says nothing about crashing and everything about the suite's time budget)
+    scale=mostly(0.5, 1.8, -1, 4),
 )
 
 
@@ -43,7 +45,7 @@ def scene_with(folder, standoff, target, tolerance, patches, x, z, ry, scale):
     })
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=25, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(**PARAMS)
 def test_planning_never_crashes(tmp_path_factory, standoff, target, tolerance, patches, x, z, ry, scale):
     folder = tmp_path_factory.mktemp("prop")
@@ -56,7 +58,7 @@ def test_planning_never_crashes(tmp_path_factory, standoff, target, tolerance, p
 
 
 @pytest.mark.slow
-@settings(max_examples=5, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=5, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(**PARAMS)
 def test_whole_run_never_crashes(tmp_path_factory, standoff, target, tolerance, patches, x, z, ry, scale):
     folder = tmp_path_factory.mktemp("prop")

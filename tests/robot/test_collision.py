@@ -49,12 +49,12 @@ def test_floor_contact_below_the_gun(robot, rng, random_q):
     low = q[z < -100.0][:3]  # nozzle well below the floor
     high = q[z > 900.0][:3]
     assert len(low) and len(high)
-    report = check_collisions(robot, np.arange(len(low), dtype=float), low, floor=True)
+    report = check_collisions(robot, np.arange(len(low), dtype=float), low, floor=True, self_collision=False)
     assert set(report.samples.tolist()) == set(range(len(low)))
     assert all(c.obstacle == "floor" for c in report.contacts)
     assert any(c.distance_mm < 0 for c in report.contacts)
     assert "base_link" not in {c.link for c in report.contacts}  # the base stands on the floor
-    up = check_collisions(robot, np.arange(len(high), dtype=float), high, floor=True)
+    up = check_collisions(robot, np.arange(len(high), dtype=float), high, floor=True, self_collision=False)
     assert all(c.link not in ("gun_head", "gun_body", "tcp") for c in up.contacts)
 
 
