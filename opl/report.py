@@ -160,7 +160,9 @@ def _collision_section(collisions) -> dict:
         "margin_mm": _f(collisions.margin_mm),
         "checked_samples": int(len(collisions.checked_samples)),
         "summary": collisions.summary(),
-        "count": len(contacts),
+        "count": len(contacts),  # contacts: one per sample, link and obstacle
+        "samples_with_contact": int(len(collisions.samples)) if contacts else 0,
+        "self_count": sum(1 for c in contacts if c.obstacle.startswith("self:")),
         "min_distance_mm": _f(collisions.min_distance_mm) if contacts else None,
         "contacts": [
             {"time_s": _f(c.time_s), "link": c.link, "obstacle": c.obstacle, "distance_mm": _f(c.distance_mm)}

@@ -19,6 +19,15 @@ def add_parser(sub) -> None:
     p.set_defaults(run=run)
 
 
+def _collision_line(c: dict) -> str:
+    line = f"{c['count']} contacts within {c['margin_mm']:g} mm"
+    if c["count"]:
+        line += f" at {c['samples_with_contact']} samples"
+        if c["self_count"]:
+            line += f" ({c['self_count']} of the arm with itself)"
+    return line
+
+
 def summary_lines(report: dict, out_dir: Path, whole_run_s: float | None = None) -> list[str]:
     th, thc, paint = report["thickness"], report["thickness_covered"], report["paint"]
     tol = th["tolerance"]
@@ -41,7 +50,7 @@ def summary_lines(report: dict, out_dir: Path, whole_run_s: float | None = None)
                               f"acceleration {pct(report['joints']['max_acceleration_fraction'])}"),
         ("unreachable strokes", str(len(report["unreachable_strokes"]))),
         ("slowed strokes", str(len(report["speed_shortfalls"]))),
-        ("collisions", f"{report['collisions']['count']} samples within {report['collisions']['margin_mm']:g} mm"),
+        ("collisions", _collision_line(report["collisions"])),
         ("wall time", f"{report['timing_s']['total']:.1f} s plan to film ({report['timing_s']['cycle_to_wall_ratio']}x "
                       f"the cycle)" + ("" if whole_run_s is None else
                                        f"; {whole_run_s:.1f} s with start-up and outputs "
