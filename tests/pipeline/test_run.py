@@ -49,6 +49,7 @@ def test_report_has_the_promised_fields_and_balances_paint(small_run):
     assert p["sprayed_mm3"] == pytest.approx(11392.008 * on_time, rel=1e-4)
     # a flat panel in reach: everything reached, nothing hit, the film close to target
     assert r["unreachable_strokes"] == [] and r["collisions"]["count"] == 0
+    assert r["collisions"]["samples_with_contact"] == 0 and r["collisions"]["self_count"] == 0
     assert r["thickness"]["within_tolerance_area_fraction"] > 0.9
     assert r["joints"]["max_velocity_fraction"] <= 1.0 and r["joints"]["max_acceleration_fraction"] <= 1.0
     assert r["cycle_time_s"] > r["gun_on_time_s"] > 0
