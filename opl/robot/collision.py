@@ -109,6 +109,10 @@ class ClearanceChecker:
                            if oid is not None]
         self._last_hit: tuple[int, int] | None = None  # (obstacle body, link) of the last in_contact hit
         self.self_pairs: tuple[tuple[int, int], ...] = self._self_pairs() if self_collision else ()
+        links = sorted({i for pair in self.self_pairs for i in pair})
+        self._pair_links = links
+        self._pair_index = np.array([[links.index(a), links.index(b)] for a, b in self.self_pairs],
+                                    dtype=np.int64).reshape(-1, 2)
 
     def _self_pairs(self) -> tuple[tuple[int, int], ...]:
         """Link pairs to check for self-collision (module docstring)."""
@@ -140,6 +144,19 @@ class ClearanceChecker:
                     continue  # overlapping at the zero configuration by construction
                 pairs.append((a, b))
         return tuple(pairs)
+
+    def near_self_pairs(self) -> list[tuple[int, int]]:
+        """The self pairs whose axis-aligned boxes, grown by the margin, overlap at the current
+        configuration (PyBullet's own link boxes): only those can be within the margin."""
+        if not self.self_pairs:
+            return []
+        w = self.world
+        boxes = np.array([np.concatenate(pb.getAABB(w.robot_id, i, physicsClientId=w.client))
+                          for i in self._pair_links])  # (k, 6): min xyz, max xyz (m)
+        lo, hi = boxes[:, :3] - self.margin_mm * MM, boxes[:, 3:] + self.margin_mm * MM
+        a, b = self._pair_index[:, 0], self._pair_index[:, 1]
+        overlap = np.all((lo[a] <= hi[b]) & (lo[b] <= hi[a]), axis=1)
+        return [self.self_pairs[k] for k in np.flatnonzero(overlap)]
 
     def __enter__(self) -> "ClearanceChecker":
         return self
@@ -190,7 +207,7 @@ class ClearanceChecker:
             for link, p in sorted(best.items()):
                 out.append(Contact(int(sample), float(time_s), world.link_name.get(link, str(link)), name,
                                    float(p[8]) / MM, np.asarray(p[5]) / MM))
-        for a, b in self.self_pairs:
+        for a, b in self.near_self_pairs():
             pts = pb.getClosestPoints(world.robot_id, world.robot_id, self.margin_mm * MM, linkIndexA=a,
                                       linkIndexB=b, physicsClientId=world.client)
             if pts:
@@ -219,7 +236,7 @@ class SelfClearance:
         d = self.checker.margin_mm * MM
         for qi in np.atleast_2d(np.asarray(q, dtype=float)):
             w.set_q(qi)
-            for a, b in self.checker.self_pairs:
+            for a, b in self.checker.near_self_pairs():
                 if pb.getClosestPoints(w.robot_id, w.robot_id, d, linkIndexA=a, linkIndexB=b,
                                        physicsClientId=w.client):
                     return False
