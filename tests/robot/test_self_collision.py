@@ -82,3 +82,23 @@ def test_pitched_stroke_keeps_aim_standoff_and_frame(angle_deg):
         assert np.linalg.det(r) == pytest.approx(1.0)
     lean = np.degrees(np.arcsin(p.rotations[0, :, 2] @ rot[0, :, 1]))
     assert lean == pytest.approx(angle_deg)
+
+
+def test_box_prefilter_changes_no_verdict(robot):
+    import pybullet as pb
+
+    from opl.robot.bullet import MM
+
+    q = np.random.default_rng(5).uniform(robot.lower_rad, robot.upper_rad, (120, 6))
+    with SelfClearance(robot) as arm:
+        ch = arm.checker
+        w = ch.world
+        fast = [arm.clear(qi) for qi in q]
+        brute = []
+        for qi in q:
+            w.set_q(qi)
+            brute.append(not any(pb.getClosestPoints(w.robot_id, w.robot_id, ch.margin_mm * MM, linkIndexA=a,
+                                                     linkIndexB=b, physicsClientId=w.client)
+                                 for a, b in ch.self_pairs))
+    assert fast == brute
+    assert 0 < sum(fast) < len(fast)  # both verdicts occur
