@@ -187,6 +187,9 @@ class ClearanceChecker:
                 if not (name == "floor" and p[3] in self._exempt):
                     self._last_hit = (oid, p[3])
                     return True
+        for a, b in self.near_self_pairs():
+            if pb.getClosestPoints(world.robot_id, world.robot_id, d, linkIndexA=a, linkIndexB=b, physicsClientId=c):
+                return True
         return False
 
     def contacts(self, q, sample: int = 0, time_s: float = 0.0) -> list[Contact]:

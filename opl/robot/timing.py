@@ -470,7 +470,8 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
         from opl.robot.collision import ClearanceChecker  # PyBullet only where obstacles are checked
 
         use_floor = part_mesh is not None if floor is None else bool(floor)
-        with ClearanceChecker(robot, part_mesh=part_mesh, floor=use_floor, margin_mm=margin_mm) as checker:
+        with ClearanceChecker(robot, part_mesh=part_mesh, floor=use_floor, margin_mm=margin_mm,
+                              self_collision=True) as checker:
             routes, found = _clear_moves(robot, checker, chains, ends, strokes, gaps)
     pieces: list = []
     reports: list[GunOffMove] = []

@@ -102,3 +102,11 @@ def test_box_prefilter_changes_no_verdict(robot):
                                  for a, b in ch.self_pairs))
     assert fast == brute
     assert 0 < sum(fast) < len(fast)  # both verdicts occur
+
+
+def test_in_contact_sees_the_arm_itself(robot):
+    """The gun-off move planner's question (`in_contact`) includes self-collision when asked for."""
+    with ClearanceChecker(robot, floor=False, self_collision=True) as ch:
+        assert ch.in_contact(BACK_FLIP_Q) and not ch.in_contact(robot.home_q_rad)
+    with ClearanceChecker(robot, floor=False) as ch:
+        assert not ch.in_contact(BACK_FLIP_Q)
