@@ -1206,3 +1206,51 @@ def simulate_coating(
         rays_cast=engine.rays,
         snapshots=None if cuts is None else (np.stack(snaps) if snaps else np.zeros((0, len(film)))),
     )
+
+
+def split_record(record: SprayRecord, pieces: int) -> list[SprayRecord]:
+    """The record cut into up to `pieces` consecutive records of about equal gun-on time, each cut at a
+    sample that starts a gun-off interval (the cut sample ends one piece and starts the next). The
+    pieces' quadratures are the record's own, split by painted run, so their films add up to the whole
+    record's (up to which poses are occlusion key poses; a piece starts its own keys)."""
+    t, on = record.times_s, record.gun_on
+    if pieces < 2 or len(t) < 3:
+        return [record]
+    sprayed = np.concatenate([[0.0], np.cumsum(np.where(on[:-1], np.diff(t), 0.0))])  # gun-on time up to i
+    total = sprayed[-1]
+    off = np.flatnonzero(~on[:-1])  # samples i whose interval [t_i, t_i+1] is gun-off
+    cuts: list[int] = []
+    for k in range(1, pieces):
+        if len(off) == 0 or total <= 0:
+            break
+        i = int(off[np.argmin(np.abs(sprayed[off] - total * k / pieces))])
+        if 0 < i < len(t) - 1 and (not cuts or i > cuts[-1]):
+            cuts.append(i)
+    bounds = [0, *cuts, len(t) - 1]
+    return [SprayRecord(t[a:b + 1], record.apex_mm[a:b + 1], record.frames[a:b + 1], on[a:b + 1])
+            for a, b in zip(bounds[:-1], bounds[1:])]
+
+
+def coating_sum(maps: list[CoatingMap]) -> CoatingMap:
+    """One CoatingMap of pieces of a record coated separately on the same samples (`split_record`):
+    films, snapshots, volumes and work figures add up, in the order given."""
+    first = maps[0]
+    film = first.thickness_mm.copy()
+    snaps = None if first.snapshots is None else first.snapshots.copy()
+    for m in maps[1:]:
+        film += m.thickness_mm
+        if snaps is not None:
+            snaps += m.snapshots
+    sprayed = sum(m.sprayed_mm3 for m in maps)
+    deposited = float(np.dot(film, first.samples.areas_mm2))
+    return CoatingMap(
+        thickness_mm=film,
+        samples=first.samples,
+        sprayed_mm3=sprayed,
+        deposited_mm3=deposited,
+        transfer_efficiency=deposited / sprayed if sprayed > 0 else float("nan"),
+        gun_on_time_s=sum(m.gun_on_time_s for m in maps),
+        quadrature_poses=sum(m.quadrature_poses for m in maps),
+        rays_cast=sum(m.rays_cast for m in maps),
+        snapshots=snaps,
+    )

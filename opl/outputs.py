@@ -9,12 +9,14 @@ from __future__ import annotations
 import json
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from .atomic import atomic_open
 from .report import build_report
+from .workers import Helper
 
 #: Motion samples per second kept in the recording (the simulation runs at 250 Hz).
 RECORDING_RATE_HZ = 25.0
@@ -73,7 +75,7 @@ def recording_data(scene, robot, log, samples, film_frames, *, face_patch, plann
     """`RecordingData` for an executed program: the sample mesh with film frames, the gun, the robot's
     links (at RECORDING_RATE_HZ), the paths and the time series; paint_faces (samples,) bool: the faces
     the film statistics are taken over (those to paint; None: all)."""
-    from .recording import BoxShape, CylinderShape, LinkTrack, RecordingData
+    from .recording_data import BoxShape, CylinderShape, LinkTrack, RecordingData
     from .robot.visuals import link_poses, link_visuals
 
     t = log.time_s
@@ -179,28 +181,49 @@ def _run_writers(writers, queue) -> None:
         os._exit(1)
 
 
-def write_outputs(result, out_dir: Path, *, recording: bool = True, plots: bool = True) -> tuple[dict[str, Path], dict]:
-    """Write every output of a run into out_dir; returns ({name: path}, the report)."""
+def _write_recording(data, path: Path) -> dict[str, Path]:
+    from .recording import write_recording
+
+    return {"recording.rrd": write_recording(data, path)}
+
+
+def write_outputs(result, out_dir: Path, *, recording: bool = True, plots: bool = True,
+                  helper: Helper | None = None) -> tuple[dict[str, Path], dict]:
+    """Write every output of a run into out_dir; returns ({name: path}, the report). helper: an
+    `opl.workers.Helper`; where it runs a process, that process draws the plots and writes the recording
+    (it has imported matplotlib and rerun meanwhile) while this one writes the CSVs; else a child forked
+    here draws the plots and writes two of the CSVs."""
     from .robot.trajectory_csv import write_execution_csv, write_trajectory_csv
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     robot = result.robot
-    # the child: the plots, coating.csv and trajectory.csv; here: executed.csv and the recording (about
-    # even on the chair); first, as the child's share is the longer one to start
-    child = [
-        lambda: {"trajectory.csv": write_trajectory_csv(out_dir / "trajectory.csv", robot, result.trajectory)},
-        lambda: {"coating.csv": write_coating_csv(out_dir / "coating.csv", result.coating)},
-    ]
-    if plots:
-        child.append(lambda: write_film_plots(result.scene, result.plan.part, result.coating, out_dir))
-    job = _ForkedWriters(child)
-    written = {"executed.csv": write_execution_csv(out_dir / "executed.csv", robot, result.execution)}
-    if recording:
-        from .recording import write_recording
-
-        written["recording.rrd"] = write_recording(run_recording_data(result), out_dir / "recording.rrd")
-    written.update(job.join())
+    if helper is not None and helper.parallel:
+        tasks = []
+        if plots:  # the film plots need the final film only, not the 61 snapshots
+            tasks.append(helper.submit(write_film_plots, result.scene, result.plan.part,
+                                       replace(result.coating, snapshots=None), out_dir))
+        if recording:
+            tasks.append(helper.submit(_write_recording, run_recording_data(result), out_dir / "recording.rrd"))
+        written = {"trajectory.csv": write_trajectory_csv(out_dir / "trajectory.csv", robot, result.trajectory),
+                   "executed.csv": write_execution_csv(out_dir / "executed.csv", robot, result.execution),
+                   "coating.csv": write_coating_csv(out_dir / "coating.csv", result.coating)}
+        for task in tasks:
+            written.update(task.result())
+    else:
+        # the child: the plots, coating.csv and trajectory.csv; here: executed.csv and the recording (about
+        # even on the chair); first, as the child's share is the longer one to start
+        child = [
+            lambda: {"trajectory.csv": write_trajectory_csv(out_dir / "trajectory.csv", robot, result.trajectory)},
+            lambda: {"coating.csv": write_coating_csv(out_dir / "coating.csv", result.coating)},
+        ]
+        if plots:
+            child.append(lambda: write_film_plots(result.scene, result.plan.part, result.coating, out_dir))
+        job = _ForkedWriters(child)
+        written = {"executed.csv": write_execution_csv(out_dir / "executed.csv", robot, result.execution)}
+        if recording:
+            written.update(_write_recording(run_recording_data(result), out_dir / "recording.rrd"))
+        written.update(job.join())
     report = build_report(result)
     report["outputs"] = sorted(list(written) + ["report.json"])
     written["report.json"] = write_json(out_dir / "report.json", report)

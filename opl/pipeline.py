@@ -11,13 +11,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .coating import CoatingMap, SprayRecord, simulate_coating
+from .coating import CoatingMap, SprayRecord, coating_sum, simulate_coating, split_record
 from .errors import ConfigError, KinematicsError, TimingError
 from .planner import Clearance, Plan, PatchOrder, build_toolpath, plan
 from .raster import surface_tree
 from .scene import Scene
 from .stages import StageClock, stage
 from .surface_samples import SurfaceSamples, max_edge_for_gun, sample_surface
+from .workers import Helper
 
 #: Film snapshots kept for the recording's timeline (the film is also exact at the end).
 FILM_FRAMES = 60
@@ -122,20 +123,40 @@ def resequence_by_time(robot, plan_: Plan) -> Plan:
     return replace(plan_, order=order, toolpath=toolpath)
 
 
-def film_over_time(gun, samples: SurfaceSamples, record: SprayRecord, frames: int, progress, mesh) -> tuple[
-        CoatingMap, FilmFrames]:
+#: The coating runs as this many consecutive pieces of the record, whether or not a helper takes one
+#: (so the film is the same either way).
+COATING_PIECES = 2
+
+
+def _coat_piece(record: SprayRecord, gun, samples: SurfaceSamples, mesh, times: np.ndarray) -> CoatingMap:
+    return simulate_coating(gun, samples, record, occluder_mesh=mesh, snapshot_times_s=times)
+
+
+def film_over_time(gun, samples: SurfaceSamples, record: SprayRecord, frames: int, progress, mesh,
+                   helper: Helper | None = None) -> tuple[CoatingMap, FilmFrames]:
     """The final coating and cumulative film snapshots at `frames` + 1 evenly spaced times (from the
-    record's start to its end), from one pass of the coating engine."""
+    record's start to its end). The record is coated in COATING_PIECES consecutive pieces
+    (`opl.coating.split_record`), the later ones by the helper where there is one, and summed."""
     t = record.times_s
     times = np.linspace(t[0], t[-1], frames + 1) if len(t) else np.zeros(1)
-    coating = simulate_coating(gun, samples, record, occluder_mesh=mesh, progress=progress, snapshot_times_s=times)
+    helper = Helper() if helper is None else helper
+    pieces = split_record(record, COATING_PIECES)
+    tasks = [helper.submit(_coat_piece, r, gun, samples, mesh, times) for r in pieces[1:]]
+    share = float(pieces[0].gun_on_time_s / max(record.gun_on_time_s, 1e-12))
+    first = simulate_coating(gun, samples, pieces[0], occluder_mesh=mesh, snapshot_times_s=times,
+                             progress=lambda f: progress(f * share))
+    coating = coating_sum([first] + [task.result() for task in tasks])
+    progress(1.0)
     snaps = coating.snapshots.copy()
     snaps[-1] = coating.thickness_mm  # the last snapshot is the whole record
     return coating, FilmFrames(times, snaps)
 
 
-def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FILM_FRAMES) -> RunResult:
-    """Plan, time, execute and coat the scene's part (module docstring)."""
+def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FILM_FRAMES,
+              helper: Helper | None = None) -> RunResult:
+    """Plan, time, execute and coat the scene's part (module docstring). helper: an `opl.workers.Helper`
+    that takes a share of the work on the second core (the result is the same with or without one)."""
+    helper = Helper() if helper is None else helper
     from .robot.collision import SelfClearance, check_collisions
     from .robot.execution import execute
     from .robot.kinematics import solve_toolpath
@@ -145,10 +166,12 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
     robot = robot_for(scene)
     with stage("plan", clock, show_progress) as progress:
         if scene.planning.sequencing_cost == "time":  # order by distance first, then by robot time
-            planned = resequence_by_time(robot, plan(scene.with_planning(sequencing_cost="distance")))
+            planned = resequence_by_time(robot, plan(scene.with_planning(sequencing_cost="distance"),
+                                                                helper=helper))
         else:
-            planned = plan(scene)
+            planned = plan(scene, helper=helper)
         progress(1.0)
+    helper.warm()  # the outputs' imports, while this process solves and times the robot's motion
     mesh = planned.part.mesh
     with stage("kinematics", clock, show_progress) as progress:
         with SelfClearance(robot) as arm:  # strokes on branches where the arm keeps clear of itself
@@ -157,18 +180,21 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
     with stage("timing", clock, show_progress) as progress:
         trajectory = time_joint_path(robot, joint_path, part_mesh=mesh)
         progress(1.0)
-    with stage("collision", clock, show_progress) as progress:
-        collisions = check_collisions(robot, trajectory.time_s, trajectory.q, part_mesh=mesh,
-                                      stride=COLLISION_STRIDE)
-        progress(1.0)
+    # the collision check (the helper's, where there is one) and the execution run side by side
+    checked = helper.submit(check_collisions, robot, trajectory.time_s, trajectory.q, part_mesh=mesh,
+                            stride=COLLISION_STRIDE)
     with stage("execution", clock, show_progress) as progress:
         log = execute(robot, trajectory, part_mesh=mesh)
+        progress(1.0)
+    with stage("collision", clock, show_progress) as progress:  # here: the wait for the helper's check
+        collisions = checked.result()
         progress(1.0)
     with stage("coating", clock, show_progress) as progress:
         samples = sample_surface(mesh, max_edge_for_gun(scene.gun))
         record = SprayRecord.from_execution_log(log)
         coating, frames = film_over_time(scene.gun, samples, record, film_frames, progress,
-                                         (np.asarray(mesh.vertices), np.asarray(mesh.faces)))
+                                         (np.asarray(mesh.vertices), np.asarray(mesh.faces)), helper)
+    clock.processes = 2 if helper.parallel else 1
     return RunResult(scene, planned, robot, joint_path, trajectory, collisions, log, samples, coating, frames, clock)
 
 

@@ -58,6 +58,7 @@ from .scene import Scene
 from .segmentation import Patch, PatchCountChoice, SegmentationParams, choose_patch_count, segment
 from .spacing import SpacingResult, optimise_spacing
 from .toolpath import Segment, ToolPath
+from .workers import Helper
 
 
 #: A corner stroke whose aim points lie (median) within this of another's is the same corner.
@@ -590,9 +591,26 @@ def fit_faces(part: Part) -> np.ndarray:
     return faces[:: max(1, int(math.ceil(len(faces) / FIT_MAX_FACES)))]
 
 
+def _tilt_options(stroke: Stroke, part: Part, tree, reach, scene: Scene, pts: np.ndarray, nrm: np.ndarray
+                  ) -> list[tuple[Stroke, np.ndarray]]:
+    """The tilted variants of a stroke (TILTS_RAD, least tilt first) that stay clear of the part and that
+    the robot reaches (where `reach` is given), each with its influence column on the fit faces."""
+    out = []
+    for tilt in TILTS_RAD[1:]:
+        cand = tilted(stroke, tilt, scene.standoff_mm)
+        if not stroke_clear(part, tree, cand, scene.standoff_mm, scene.planning.min_nozzle_z_mm):
+            continue
+        if reach is not None and not reach(cand):
+            continue
+        out.append((cand, stroke_influence(scene.gun, [cand], pts, nrm, part.mesh, step_mm=FIT_STEP_MM)[:, 0]))
+    return out
+
+
 def _refine_tilts(strokes: list[Stroke], infl: np.ndarray, rasters, part: Part, tree, reach, scene: Scene,
-                  area: np.ndarray) -> tuple[list[Stroke], np.ndarray]:
-    """`_fit_stroke_speeds`' tilt search: the strokes and their influence columns after it."""
+                  area: np.ndarray, helper: Helper | None = None, refs: tuple = ()) -> tuple[list[Stroke], np.ndarray]:
+    """`_fit_stroke_speeds`' tilt search: the strokes and their influence columns after it. The tilted
+    variants do not depend on one another, so they are built first (shared with the helper: refs are its
+    (part, tree, reach)); the choice among them goes stroke after stroke."""
     p = scene.planning
     target, tol = scene.coating.target_mm, scene.coating.tolerance
     faces = fit_faces(part)
@@ -605,23 +623,20 @@ def _refine_tilts(strokes: list[Stroke], infl: np.ndarray, rasters, part: Part, 
         if lines:
             outer |= {(r.patch.index, min(lines)), (r.patch.index, max(lines))}
     strokes, infl = list(strokes), infl.copy()
+    tried = [j for j, s in enumerate(strokes)
+             if s.kind in ("corner", "edge") or s.patch in single or (s.patch, s.line) in outer]
+    if helper is None or not refs:
+        helper, refs = Helper(), (part, tree, reach)
+    options = dict(zip(tried, helper.map(_tilt_options, [strokes[j] for j in tried], *refs, scene, pts, nrm)))
 
     def score(m):
         v = fit_speeds(m, area, target, v0, tol, v_max_mm_s=p.v_max_mm_s, thorough=False)
         return film_figures(m @ (1.0 / v), area, target, tol)["within_tolerance_area_fraction"]
 
     current = score(infl)
-    for j, s in enumerate(strokes):
-        if not (s.kind in ("corner", "edge") or s.patch in single or (s.patch, s.line) in outer):
-            continue
+    for j in tried:
         best = None
-        for tilt in TILTS_RAD[1:]:
-            cand = tilted(s, tilt, scene.standoff_mm)
-            if not stroke_clear(part, tree, cand, scene.standoff_mm, p.min_nozzle_z_mm):
-                continue
-            if reach is not None and not reach(cand):
-                continue
-            col = stroke_influence(scene.gun, [cand], pts, nrm, part.mesh, step_mm=FIT_STEP_MM)[:, 0]
+        for cand, col in options[j]:
             m = infl.copy()
             m[:, j] = col
             got = score(m)
@@ -632,8 +647,8 @@ def _refine_tilts(strokes: list[Stroke], infl: np.ndarray, rasters, part: Part, 
     return strokes, infl
 
 
-def _fit_stroke_speeds(part: Part, rasters: tuple[PatchRaster, ...], scene: Scene, tree=None, reach=None
-                       ) -> tuple[tuple[PatchRaster, ...], SpeedFit]:
+def _fit_stroke_speeds(part: Part, rasters: tuple[PatchRaster, ...], scene: Scene, tree=None, reach=None,
+                       helper: Helper | None = None, refs: tuple = ()) -> tuple[tuple[PatchRaster, ...], SpeedFit]:
     """The chosen rasters with each stroke's speed fitted to the film target over every painted face
     (opl.raster.fit_speeds, strokes that do more harm than good dropped). Before that, the strokes that
     paint a strip on their own (the one stroke of a patch, corner strokes) try the tilts of TILTS_RAD
@@ -648,7 +663,7 @@ def _fit_stroke_speeds(part: Part, rasters: tuple[PatchRaster, ...], scene: Scen
     v0 = np.array([s.speed_mm_s for s in strokes])
     target, tol = scene.coating.target_mm, scene.coating.tolerance
     if tree is not None:
-        strokes, infl = _refine_tilts(strokes, infl, rasters, part, tree, reach, scene, area)
+        strokes, infl = _refine_tilts(strokes, infl, rasters, part, tree, reach, scene, area, helper, refs)
     v = fit_speeds(infl, area, target, v0, tol, v_max_mm_s=p.v_max_mm_s, drop=True)
     before = film_figures(infl @ (1.0 / v0), area, target, tol)
     film = infl @ np.where(np.isfinite(v), 1.0 / v, 0.0)
@@ -674,11 +689,24 @@ def _fit_stroke_speeds(part: Part, rasters: tuple[PatchRaster, ...], scene: Scen
     return tuple(out), SpeedFit(speeds, before, after, film, tuple(dropped))
 
 
-def plan(scene: Scene, part: Part | None = None, *, transition_cost=None) -> Plan:
+def _patch_raster(patch: Patch, part: Part, labels: np.ndarray, tree, gun, spacing: SpacingResult,
+                  options: RasterOptions) -> PatchRaster | PlanningError:
+    """One patch's `plan_patch`, or the PlanningError that says why it cannot be sprayed (a value, so
+    that the other patches go on, in whichever process runs it)."""
+    try:
+        return plan_patch(part, patch, labels, gun, spacing, options, tree)
+    except PlanningError as exc:
+        return exc
+
+
+def plan(scene: Scene, part: Part | None = None, *, transition_cost=None, helper: Helper | None = None) -> Plan:
     """Plan the scene's spray tool path (module docstring). part: a Part already built for the scene
     (default: read the scene's mesh). transition_cost: injected patch-to-patch cost for the sequencing
-    (a callable cost(exit_point, entry_point) or a node matrix); required when sequencing_cost = "time"."""
+    (a callable cost(exit_point, entry_point) or a node matrix); required when sequencing_cost = "time".
+    helper: an `opl.workers.Helper` that takes a share of the patches and strokes (the plan is the same
+    with or without one)."""
     timings: dict[str, float] = {}
+    helper = Helper() if helper is None else helper
     p = scene.planning
     with _stage("part", timings):
         part = load_part(scene) if part is None else part
@@ -700,11 +728,16 @@ def plan(scene: Scene, part: Part | None = None, *, transition_cost=None) -> Pla
         options = replace(RasterOptions.from_planning(p), film_tolerance=scene.coating.tolerance)
         rasters, skipped = [], []
         tree, tree_pts, tree_normals = surface_tree(part)
+        shared = (helper.share("plan.part", part), helper.share("plan.labels", labels),
+                  helper.share("plan.tree", tree))
+        by_cost = sorted(patches, key=lambda q: -len(q.faces))  # the costly patches first, for the helper
+        planned = dict(zip((q.index for q in by_cost),
+                           helper.map(_patch_raster, by_cost, *shared, scene.gun, spacing, options)))
         for q in patches:
-            try:
-                rasters.append(plan_patch(part, q, labels, scene.gun, spacing, options, tree))
-            except PlanningError as exc:
-                skipped.append((q.index, str(exc)))
+            if isinstance(planned[q.index], PlanningError):
+                skipped.append((q.index, str(planned[q.index])))
+            else:
+                rasters.append(planned[q.index])
         if not rasters:
             raise PlanningError(f"{scene.source}: no patch can be sprayed: {skipped[0][1]}")
         rasters = tuple(rasters)
@@ -725,7 +758,10 @@ def plan(scene: Scene, part: Part | None = None, *, transition_cost=None) -> Pla
     speed_fit = None
     if p.speed_fit:
         with _stage("speeds", timings):
-            rasters, speed_fit = _fit_stroke_speeds(part, rasters, scene, tree, reach)
+            refs = ()
+            if helper.parallel:  # the helper builds its own robot (a PyBullet client does not pickle)
+                refs = (shared[0], shared[2], helper.share_call("plan.reach", robot_reach, scene, here=reach))
+            rasters, speed_fit = _fit_stroke_speeds(part, rasters, scene, tree, reach, helper, refs)
     with _stage("sequence", timings):
         endpoints = np.stack([np.stack([r.best.start_mm, r.best.end_mm]) for r in rasters])
         local = _sequence(endpoints, scene, transition_cost)

@@ -196,6 +196,7 @@ def _timing_section(clock, cycle_s: float) -> dict:
         "stages": {k: round(v, 3) for k, v in clock.seconds.items()},
         "total": round(wall, 3),
         "cycle_to_wall_ratio": round(cycle_s / wall, 2) if wall > 0 else None,
+        "processes": int(clock.processes),
     }
 
 

@@ -17,9 +17,10 @@ from .errors import OplError
 
 @dataclass
 class StageClock:
-    """Wall time per stage, in run order (s)."""
+    """Wall time per stage, in run order (s), and how many processes shared the work (2 with a helper)."""
 
     seconds: dict[str, float] = field(default_factory=dict)
+    processes: int = 1
 
     @property
     def total_s(self) -> float:

@@ -70,8 +70,11 @@ def run(args) -> int:
     out_dir = Path(args.out) if args.out else Path("out") / scene.name
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError(f"--out {out_dir}: exists and is not a folder")
-    result = run_scene(scene, show_progress=not args.no_progress)
-    written, report = write_outputs(result, out_dir, recording=not args.no_recording)
+    from ..workers import Helper
+
+    with Helper.start() as helper:  # the second core: forked now, before any Embree or PyBullet state
+        result = run_scene(scene, show_progress=not args.no_progress, helper=helper)
+        written, report = write_outputs(result, out_dir, recording=not args.no_recording, helper=helper)
     from ..cli import STARTED_S
 
     print(f"opl run {scene.name}:")

@@ -27,11 +27,45 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import sys
+import types
+
 import numpy as np
-import toppra
-import toppra.algorithm
-import toppra.constraint
 from scipy.spatial.transform import Rotation
+
+
+class _Deferred(types.ModuleType):
+    """Stands in for a module while toppra imports it; imports the real one on first attribute use."""
+
+    def __getattr__(self, name: str):
+        import importlib
+
+        if name.startswith("__"):  # the import system's questions (__path__, ...) while it stands in
+            raise AttributeError(name)
+        return getattr(importlib.import_module(self.__name__), name)
+
+
+def _import_toppra() -> None:
+    """Import toppra without the matplotlib.pyplot it imports for its plotting helpers (0.4 s of `opl
+    run`'s start-up; OPL never calls them, and draws its own plots in the helper process): toppra gets
+    stand-ins that import the real modules if it ever uses them. Where matplotlib is loaded already,
+    nothing changes; later imports of matplotlib get the real one."""
+    hidden = [m for m in ("matplotlib", "matplotlib.pyplot") if m not in sys.modules]
+    for m in hidden:
+        sys.modules[m] = _Deferred(m)
+    if len(hidden) == 2:
+        sys.modules["matplotlib"].pyplot = sys.modules["matplotlib.pyplot"]
+    try:
+        import toppra.algorithm  # noqa: F401
+        import toppra.constraint  # noqa: F401
+    finally:
+        for m in hidden:
+            if isinstance(sys.modules.get(m), _Deferred):
+                del sys.modules[m]
+
+
+_import_toppra()
+import toppra  # noqa: E402
 
 from opl.errors import ConfigError, TimingError
 from opl.robot.kinematics import (

@@ -116,3 +116,29 @@ def test_sequencing_by_robot_time(tmp_path):
     nodes.append(2 * len(index))
     total = sum(cost[nodes[k], nodes[k + 1]] for k in range(0, len(nodes) - 1, 2))  # home, between, home
     assert order.total_cost == pytest.approx(total, rel=1e-9)
+
+
+def test_a_run_on_two_processes_gives_the_outputs_of_one(small_scene, tmp_path):
+    """`opl run` in a fresh process forks its helper (a test process has threads, so runs here are
+    serial); plan, collisions, film and every CSV are the same either way."""
+    import os
+    import subprocess
+    import sys
+
+    outs = {}
+    for helper in ("1", "0"):
+        out = tmp_path / f"helper{helper}"
+        env = dict(os.environ, OPL_HELPER=helper)
+        subprocess.run([sys.executable, "-m", "opl", "run", str(small_scene), "--out", str(out), "--no-progress"],
+                       check=True, env=env, capture_output=True)
+        outs[helper] = out
+    reports = {h: json.loads((o / "report.json").read_text()) for h, o in outs.items()}
+    assert reports["1"]["timing_s"]["processes"] == 2
+    assert reports["0"]["timing_s"]["processes"] == 1
+    for name in ("trajectory.csv", "executed.csv", "coating.csv"):
+        assert (outs["1"] / name).read_bytes() == (outs["0"] / name).read_bytes(), name
+    for r in reports.values():
+        r.pop("timing_s")
+        r.pop("outputs")
+    assert reports["1"] == reports["0"]
+    assert (outs["1"] / "recording.rrd").stat().st_size > 0 and (outs["1"] / "film.png").stat().st_size > 0

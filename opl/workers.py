@@ -1,0 +1,276 @@
+"""A helper process for the second core: `Helper` forks one process early and runs calls there.
+
+`opl run` is a chain of stages, most of them single-threaded numpy, on a machine with two cores. The
+helper takes the independent pieces of a stage (a patch's rasters, a stroke's tilted variants, half of the
+film) while this process works on the rest, and warms the imports that only the outputs need (rerun,
+matplotlib) while this process plans.
+
+Rules that keep it safe and the results the same with or without it:
+- fork only while this process runs a single thread (before Embree starts its thread pool on the first
+  ray cast): `Helper.start` otherwise returns a serial Helper, so a library caller or a test process
+  that has cast rays gets the serial path instead of a child that could deadlock;
+- every piece is a plain function of its arguments, so whichever process runs it returns the same value,
+  and callers split the work into the same pieces whether a helper exists or not;
+- large values the pieces share (the part, its surface tree) are sent once with `share` and named by a
+  `Ref` afterwards; the helper runs calls in the order they were submitted;
+- a helper that dies leaves its pieces to this process (`Helper.result`), so a run never fails for it.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import pickle
+import shutil
+import sys
+import tempfile
+from concurrent.futures import Future
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+#: What the helper imports while this process starts on the plan (the outputs' libraries).
+WARM_IMPORTS = ("matplotlib", "matplotlib.pyplot", "rerun")
+
+#: Arrays of at least this many bytes travel between the processes as files in shared memory
+#: (/dev/shm), not through the pipe: 80 MB of film frames take 0.03 s that way against 0.25 s.
+BIG_ARRAY_BYTES = 1 << 20
+
+_SHARED: dict[str, Any] = {}  # in the helper: the values `Helper.share` sent
+_FOLDER: list[str] = []  # in the helper: where its big arrays go (the folder of the Helper it serves)
+
+
+class _Packer(pickle.Pickler):
+    """Pickles with every big plain ndarray written to a file of its own in `folder` (named in the pickle)."""
+
+    def __init__(self, file, folder: str) -> None:
+        super().__init__(file, protocol=pickle.HIGHEST_PROTOCOL)
+        self.folder, self.files = folder, []
+
+    def persistent_id(self, obj):
+        if type(obj) is np.ndarray and obj.nbytes >= BIG_ARRAY_BYTES and not obj.dtype.hasobject:
+            fd, path = tempfile.mkstemp(dir=self.folder, suffix=".bin")
+            with os.fdopen(fd, "wb") as fh:
+                np.ascontiguousarray(obj).tofile(fh)
+            self.files.append(path)
+            return ("array", path, obj.dtype.str, obj.shape)
+        return None
+
+
+class _Unpacker(pickle.Unpickler):
+    def persistent_load(self, pid):
+        _, path, dtype, shape = pid
+        try:
+            return np.fromfile(path, dtype=np.dtype(dtype)).reshape(shape)
+        finally:
+            os.unlink(path)
+
+
+def _pack(value, folder: str) -> tuple[bytes, list[str]]:
+    buffer = io.BytesIO()
+    packer = _Packer(buffer, folder)
+    packer.dump(value)
+    return buffer.getvalue(), packer.files
+
+
+def _unpack(data: bytes):
+    return _Unpacker(io.BytesIO(data)).load()
+
+
+@dataclass(frozen=True)
+class Ref:
+    """Names a value sent with `Helper.share` (resolved to the value in either process)."""
+
+    key: str
+
+
+def _resolve(values, shared: dict[str, Any]):
+    return [shared[v.key] if isinstance(v, Ref) else v for v in values]
+
+
+def _call(fn: Callable, packed: bytes) -> bytes:
+    args, kwargs = _unpack(packed)
+    kwargs = dict(zip(kwargs, _resolve(kwargs.values(), _SHARED)))
+    return _pack(fn(*_resolve(args, _SHARED), **kwargs), _FOLDER[0])[0]
+
+
+def _store(key: str, packed: bytes) -> None:
+    _SHARED[key] = _unpack(packed)
+
+
+def _serve(folder: str) -> None:
+    _FOLDER[:] = [folder]
+
+
+def _store_call(key: str, fn: Callable, args: tuple) -> None:
+    _SHARED[key] = fn(*_resolve(args, _SHARED))
+
+
+def _warm(modules: Sequence[str]) -> None:
+    import importlib
+
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    for name in modules:
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            pass  # whoever needs it reports the problem
+
+
+def fork_is_safe() -> bool:
+    """True while this process runs one thread only: no Embree (TBB) pool, BLAS pool or other thread
+    that a forked child could inherit in the middle of holding a lock. (Embree starts its pool on the
+    first ray cast, not on import.)"""
+    import threading
+
+    try:
+        return len(os.listdir("/proc/self/task")) == 1
+    except OSError:  # no procfs: Python's own threads at least
+        return threading.active_count() == 1
+
+
+class Helper:
+    """One forked helper process (see the module docstring), from `Helper.start()`; `Helper()` is the
+    serial stand-in, which runs every call here, in order."""
+
+    def __init__(self, pool=None, folder: str | None = None) -> None:
+        self._pool, self._folder = pool, folder
+        self._local: dict[str, Any] = {}
+        self.broken = pool is None  # no helper process: every call runs here, in order
+
+    @property
+    def parallel(self) -> bool:
+        """True while a helper process takes calls."""
+        return not self.broken
+
+    @classmethod
+    def start(cls) -> "Helper":
+        """A helper process, or a serial Helper (every call run here) where one would not help or not be
+        safe: one core, no fork, more than one thread running here (`fork_is_safe`), or OPL_HELPER=0 in
+        the environment."""
+        import multiprocessing as mp
+
+        if os.environ.get("OPL_HELPER", "1") == "0" or (os.cpu_count() or 1) < 2:
+            return cls()
+        if "fork" not in mp.get_all_start_methods() or not fork_is_safe():
+            return cls()
+        return cls._fork()
+
+    @classmethod
+    def _fork(cls) -> "Helper":
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        sys.stdout.flush()  # else the child would print this process's buffered text again
+        sys.stderr.flush()
+        folder = tempfile.mkdtemp(prefix="opl-helper-", dir="/dev/shm" if os.path.isdir("/dev/shm") else None)
+        pool = ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("fork"))
+        helper = cls(pool, folder)
+        helper._pool.submit(_serve, folder)  # forks now, before this process goes on
+        return helper
+
+    def warm(self, modules: Sequence[str] = WARM_IMPORTS) -> None:
+        """Have the helper import these modules next (where it would otherwise wait for work)."""
+        if not self.broken:
+            self._pool.submit(_warm, tuple(modules))
+
+    def share(self, key: str, value) -> Ref:
+        """Send value to the helper once, to be named by the returned Ref in later calls."""
+        self._local[key] = value
+        if not self.broken:
+            self._pool.submit(_store, key, _pack(value, self._folder)[0])
+        return Ref(key)
+
+    def share_call(self, key: str, fn: Callable, *args, here=None) -> Ref:
+        """Like `share`, but the helper builds the value itself as fn(*args) (for values that do not
+        pickle, such as a PyBullet client), in call order; here: this process's value, if it has one
+        already (else it is built here too, when first needed)."""
+        self._local[key] = _Lazy(fn, args) if here is None else here
+        if not self.broken:
+            self._pool.submit(_store_call, key, fn, args)
+        return Ref(key)
+
+    def local(self, key: str):
+        value = self._local[key]
+        if isinstance(value, _Lazy):
+            value = self._local[key] = value.fn(*_resolve(value.args, self._local))
+        return value
+
+    def _here(self, fn: Callable, args: tuple, kwargs: dict):
+        values = {v.key: self.local(v.key) for v in (*args, *kwargs.values()) if isinstance(v, Ref)}
+        kwargs = dict(zip(kwargs, _resolve(kwargs.values(), values)))
+        return fn(*_resolve(args, values), **kwargs)
+
+    def submit(self, fn: Callable, *args, **kwargs) -> "Task":
+        """Run fn(*args, **kwargs) in the helper (Refs resolved there); `result` of the returned Task."""
+        future, files = None, []
+        if not self.broken:
+            packed, files = _pack((args, kwargs), self._folder)
+            try:
+                future = self._pool.submit(_call, fn, packed)
+            except RuntimeError:  # the pool is broken or shut down
+                self.broken = True
+        return Task(self, fn, args, kwargs, future, files)
+
+    def map(self, fn: Callable, items: Sequence, *args, **kwargs) -> list:
+        """[fn(item, *args, **kwargs) for item in items], shared out: the helper takes items from the back
+        while this process takes them from the front, each item run once, by whichever gets to it first.
+        Put the costly items first."""
+        tasks = {i: self.submit(fn, items[i], *args, **kwargs) for i in reversed(range(len(items)))}
+        out: list = [None] * len(items)
+        for i in range(len(items)):
+            if tasks[i].take():
+                out[i] = tasks[i].result()
+        for i in range(len(items)):
+            if not tasks[i].taken:
+                out[i] = tasks[i].result()
+        return out
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool, self.broken = None, True
+        if self._folder is not None:
+            shutil.rmtree(self._folder, ignore_errors=True)
+            self._folder = None
+
+    def __enter__(self) -> "Helper":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+@dataclass
+class _Lazy:
+    fn: Callable
+    args: tuple
+
+
+class Task:
+    """A call handed to the helper; `result()` waits for it, or runs it here where the helper could not."""
+
+    def __init__(self, helper: Helper, fn: Callable, args: tuple, kwargs: dict, future: Future | None,
+                 files: list[str]) -> None:
+        self._helper, self._fn, self._args, self._kwargs, self._future = helper, fn, args, kwargs, future
+        self._files = files  # the big arguments' files, which the helper removes when it reads them
+        self.taken = False
+
+    def take(self) -> bool:
+        """Claim the call for this process if the helper has not started it (then `result` runs it here)."""
+        if self._future is None or self._future.cancel():
+            self._future, self.taken = None, True
+            for path in self._files:
+                os.unlink(path)
+        return self.taken
+
+    def result(self):
+        if self._future is not None:
+            from concurrent.futures.process import BrokenProcessPool
+
+            try:
+                return _unpack(self._future.result())
+            except BrokenProcessPool:  # the helper died: this process does its share
+                self._helper.broken = True
+        return self._helper._here(self._fn, self._args, self._kwargs)

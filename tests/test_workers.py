@@ -1,0 +1,128 @@
+"""The helper process: each piece run once, by either process, with the same value; shared values and big
+arrays cross intact; nothing left in shared memory; a dead helper's pieces run here; errors arrive as
+raised."""
+
+import os
+import threading
+
+import numpy as np
+import pytest
+
+from opl.errors import PlanningError
+from opl.workers import BIG_ARRAY_BYTES, Helper, Ref, fork_is_safe
+
+
+def square_with_pid(x, offset=0):
+    return x * x + offset, os.getpid()
+
+
+def total_of(item, values):
+    return item + int(np.sum(values))
+
+
+def echo(value):
+    return value
+
+
+def fail(message):
+    raise PlanningError(message)
+
+
+def die_unless(pid):
+    if os.getpid() != pid:
+        os._exit(3)  # the helper dies mid-call
+    return "here"
+
+
+@pytest.fixture
+def helper():
+    h = Helper._fork()  # pytest's own threads make Helper.start() refuse; these calls cast no rays
+    yield h
+    h.close()
+
+
+def test_map_runs_each_item_once_with_the_values_of_a_plain_loop(helper):
+    items = list(range(40))
+    got = helper.map(square_with_pid, items, offset=1)
+    assert [v for v, _ in got] == [x * x + 1 for x in items]
+    serial = Helper().map(square_with_pid, items, offset=1)
+    assert [v for v, _ in serial] == [v for v, _ in got]
+    assert {pid for _, pid in serial} == {os.getpid()}
+
+
+def test_map_shares_out_work_that_takes_time(helper):
+    helper.submit(echo, 0).result()  # the helper is up
+    pids = [pid for _, pid in helper.map(_sleepy_pid, list(range(8)))]
+    assert set(pids) == {os.getpid(), helper.submit(os.getpid).result()}, "both processes took items"
+
+
+def _sleepy_pid(x):
+    import time
+
+    time.sleep(0.05)
+    return x, os.getpid()
+
+
+def test_shared_values_resolve_in_both_processes(helper):
+    ref = helper.share("values", np.arange(10))
+    assert isinstance(ref, Ref)
+    assert helper.map(total_of, [1, 2, 3], ref) == [46, 47, 48]
+    assert Helper().share("values", np.arange(10)) == Ref("values")
+
+
+def test_share_call_builds_the_value_in_each_process(helper):
+    ref = helper.share_call("pid", os.getpid)
+    there = helper.submit(echo, ref).result()
+    assert there != os.getpid()
+    assert helper.local("pid") == os.getpid()
+    mine = helper.share_call("given", os.getpid, here="built here")
+    assert helper.local("given") == "built here" and isinstance(mine, Ref)
+
+
+def test_big_arrays_cross_bitwise_and_leave_no_files(helper):
+    big = np.random.default_rng(1).normal(size=(3, BIG_ARRAY_BYTES // 8 + 7))
+    fortran = np.asfortranarray(np.arange(BIG_ARRAY_BYTES // 4, dtype=np.int32).reshape(-1, 4))
+    value = {"big": big, "fortran": fortran, "small": np.arange(3), "text": "unit_mm"}
+    back = helper.submit(echo, value).result()
+    assert back["big"].tobytes() == big.tobytes() and back["big"].shape == big.shape
+    assert np.array_equal(back["fortran"], fortran)
+    assert back["text"] == "unit_mm" and np.array_equal(back["small"], np.arange(3))
+    assert os.listdir(helper._folder) == []
+
+
+def test_a_taken_task_removes_its_argument_files(helper):
+    helper.submit(_sleepy_pid, 0)  # keeps the helper busy while the next calls queue up
+    tasks = [helper.submit(echo, np.zeros(BIG_ARRAY_BYTES // 8 + 1)) for _ in range(4)]
+    taken = [t for t in tasks if t.take()]
+    assert taken, "some calls were still queued"
+    for t in tasks:
+        assert t.result().shape == (BIG_ARRAY_BYTES // 8 + 1,)
+    assert os.listdir(helper._folder) == []
+    folder = helper._folder
+    helper.close()
+    assert not os.path.exists(folder)
+
+
+def test_errors_arrive_as_raised(helper):
+    with pytest.raises(PlanningError, match="patch 3: no raster line"):
+        helper.submit(fail, "patch 3: no raster line").result()
+
+
+def test_a_dead_helper_leaves_its_calls_to_this_process(helper):
+    assert helper.submit(die_unless, os.getpid()).result() == "here"
+    assert not helper.parallel
+    assert helper.map(square_with_pid, [2, 3])[1][0] == 9
+
+
+def test_start_refuses_to_fork_beside_other_threads(monkeypatch):
+    stop = threading.Event()
+    thread = threading.Thread(target=stop.wait)
+    thread.start()
+    try:
+        assert not fork_is_safe()
+        assert not Helper.start().parallel
+    finally:
+        stop.set()
+        thread.join()
+    monkeypatch.setenv("OPL_HELPER", "0")
+    assert not Helper.start().parallel
