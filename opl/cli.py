@@ -22,6 +22,29 @@ STARTED_S = time.perf_counter()
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
+
+def _keep_freed_memory() -> None:
+    """Have glibc's malloc keep freed memory for reuse instead of giving it back to the system at once.
+    By default every block over 128 kB (rising as it learns) is mmap'ed and unmapped again, so numpy's
+    large temporaries fault in fresh pages on every call: measured on the chair run, 2.0 s of system
+    time, against 0.9 s with blocks up to 32 MiB (glibc's ceiling) taken from the heap and up to 1 GiB of
+    free heap kept. Peak memory is unchanged. Skipped where the user sets MALLOC_* tunables, or off glibc."""
+    if any(k.startswith("MALLOC_") for k in os.environ) or not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return
+    m_trim_threshold, m_top_pad, m_mmap_threshold = -1, -2, -3
+    mallopt(m_mmap_threshold, 32 << 20)
+    mallopt(m_trim_threshold, 1 << 30)
+    mallopt(m_top_pad, 64 << 20)
+
+
+_keep_freed_memory()
+
 from .errors import OplError  # noqa: E402
 
 COMMANDS = ("spacing", "plan", "run", "play", "view", "corner")

@@ -18,7 +18,7 @@ from .raster import surface_tree
 from .scene import Scene
 from .stages import StageClock, stage
 from .surface_samples import SurfaceSamples, max_edge_for_gun, sample_surface
-from .workers import Helper
+from .workers import Helper, Ref
 
 #: Film snapshots kept for the recording's timeline (the film is also exact at the end).
 FILM_FRAMES = 60
@@ -133,15 +133,17 @@ def _coat_piece(record: SprayRecord, gun, samples: SurfaceSamples, mesh, times: 
 
 
 def film_over_time(gun, samples: SurfaceSamples, record: SprayRecord, frames: int, progress, mesh,
-                   helper: Helper | None = None) -> tuple[CoatingMap, FilmFrames]:
+                   helper: Helper | None = None, helper_samples=None) -> tuple[CoatingMap, FilmFrames]:
     """The final coating and cumulative film snapshots at `frames` + 1 evenly spaced times (from the
     record's start to its end). The record is coated in COATING_PIECES consecutive pieces
-    (`opl.coating.split_record`), the later ones by the helper where there is one, and summed."""
+    (`opl.coating.split_record`), the later ones by the helper where there is one, and summed.
+    helper_samples: a Ref to the helper's copy of samples, if it has one."""
     t = record.times_s
     times = np.linspace(t[0], t[-1], frames + 1) if len(t) else np.zeros(1)
     helper = Helper() if helper is None else helper
     pieces = split_record(record, COATING_PIECES)
-    tasks = [helper.submit(_coat_piece, r, gun, samples, mesh, times) for r in pieces[1:]]
+    there = samples if helper_samples is None else helper_samples
+    tasks = [helper.submit(_coat_piece, r, gun, there, mesh, times) for r in pieces[1:]]
     share = float(pieces[0].gun_on_time_s / max(record.gun_on_time_s, 1e-12))
     first = simulate_coating(gun, samples, pieces[0], occluder_mesh=mesh, snapshot_times_s=times,
                              progress=lambda f: progress(f * share))
@@ -171,8 +173,10 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
         else:
             planned = plan(scene, helper=helper)
         progress(1.0)
-    helper.warm()  # the outputs' imports, while this process solves and times the robot's motion
     mesh = planned.part.mesh
+    # the film's samples and the outputs' imports, while this process solves and times the robot's motion
+    samples_task = helper.keep("run.samples", sample_surface, mesh, max_edge_for_gun(scene.gun))
+    helper.warm()
     with stage("kinematics", clock, show_progress) as progress:
         with SelfClearance(robot) as arm:  # strokes on branches where the arm keeps clear of itself
             joint_path = solve_toolpath(robot, planned.toolpath, self_clear=arm.clear)
@@ -190,10 +194,11 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
         collisions = checked.result()
         progress(1.0)
     with stage("coating", clock, show_progress) as progress:
-        samples = sample_surface(mesh, max_edge_for_gun(scene.gun))
+        samples = samples_task.result()
         record = SprayRecord.from_execution_log(log)
         coating, frames = film_over_time(scene.gun, samples, record, film_frames, progress,
-                                         (np.asarray(mesh.vertices), np.asarray(mesh.faces)), helper)
+                                         (np.asarray(mesh.vertices), np.asarray(mesh.faces)), helper,
+                                         helper_samples=Ref("run.samples"))
     clock.processes = 2 if helper.parallel else 1
     return RunResult(scene, planned, robot, joint_path, trajectory, collisions, log, samples, coating, frames, clock)
 

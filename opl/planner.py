@@ -54,6 +54,7 @@ from .part import Part, load_part
 from .raster import (TILTS_RAD, Candidate, PatchRaster, RasterOptions, Stroke, connections, corner_stroke,
                      film_figures, fit_speeds, pitched, plan_patch, stroke_clear, stroke_influence, surface_tree,
                      tilted)
+from .rays import first_hits
 from .scene import Scene
 from .segmentation import Patch, PatchCountChoice, SegmentationParams, choose_patch_count, segment
 from .spacing import SpacingResult, optimise_spacing
@@ -416,19 +417,29 @@ class ReachFix:
     pitch_rad: float | None = None
 
 
-def _reachable_rasters(rasters: tuple[PatchRaster, ...], reach, part: Part, tree, scene: Scene
+def _reaches(stroke: Stroke, reach) -> bool:
+    return bool(reach(stroke))
+
+
+def _reachable_rasters(rasters: tuple[PatchRaster, ...], reach, part: Part, tree, scene: Scene,
+                       helper: Helper | None = None, shared_reach=None
                        ) -> tuple[tuple[PatchRaster, ...], tuple[ReachFix, ...]]:
     """The chosen rasters with every stroke the robot cannot reach tilted about its travel axis (least
     tilt first, TILTS_RAD) until it is reachable and still clear of the part; the connections between
-    strokes follow. A stroke no tilt makes reachable is kept (the robot stages report it)."""
+    strokes follow. A stroke no tilt makes reachable is kept (the robot stages report it). The strokes
+    as planned are tested first, shared with the helper (shared_reach: its `reach`)."""
     p = scene.planning
+    if helper is None or shared_reach is None:
+        helper, shared_reach = Helper(), reach
+    flat = [s for r in rasters for s in r.best.strokes]
+    reached = iter(helper.map(_reaches, flat, shared_reach))
     out, fixes = [], []
     for r in rasters:
         best = r.best
         strokes = list(best.strokes)
         changed = False
         for i, s in enumerate(strokes):
-            if reach(s):
+            if next(reached):
                 continue
             fix = pitch = None
             for tilt in TILTS_RAD[1:]:
@@ -606,6 +617,11 @@ def _tilt_options(stroke: Stroke, part: Part, tree, reach, scene: Scene, pts: np
     return out
 
 
+def _influence_column(stroke: Stroke, gun, pts: np.ndarray, nrm: np.ndarray, part: Part) -> np.ndarray:
+    """`stroke_influence` of one stroke (its column of the speed fit's matrix)."""
+    return stroke_influence(gun, [stroke], pts, nrm, part.mesh, step_mm=FIT_STEP_MM)[:, 0]
+
+
 def _refine_tilts(strokes: list[Stroke], infl: np.ndarray, rasters, part: Part, tree, reach, scene: Scene,
                   area: np.ndarray, helper: Helper | None = None, refs: tuple = ()) -> tuple[list[Stroke], np.ndarray]:
     """`_fit_stroke_speeds`' tilt search: the strokes and their influence columns after it. The tilted
@@ -627,24 +643,32 @@ def _refine_tilts(strokes: list[Stroke], infl: np.ndarray, rasters, part: Part, 
              if s.kind in ("corner", "edge") or s.patch in single or (s.patch, s.line) in outer]
     if helper is None or not refs:
         helper, refs = Helper(), (part, tree, reach)
+    if refs[2] is None:
+        refs = (*refs[:2], reach)
     options = dict(zip(tried, helper.map(_tilt_options, [strokes[j] for j in tried], *refs, scene, pts, nrm)))
 
-    def score(m):
-        v = fit_speeds(m, area, target, v0, tol, v_max_mm_s=p.v_max_mm_s, thorough=False)
-        return film_figures(m @ (1.0 / v), area, target, tol)["within_tolerance_area_fraction"]
-
-    current = score(infl)
+    fit = (area, target, v0, tol, p.v_max_mm_s)
+    current = _tilt_score(None, infl, 0, *fit)
     for j in tried:
         best = None
-        for cand, col in options[j]:
-            m = infl.copy()
-            m[:, j] = col
-            got = score(m)
+        scores = helper.map(_tilt_score, [col for _, col in options[j]], infl, j, *fit)
+        for (cand, col), got in zip(options[j], scores):
             if got > current + TILT_GAIN and (best is None or got > best[0]):
                 best = (got, cand, col)
         if best is not None:
             current, strokes[j], infl[:, j] = best[0], best[1], best[2]
     return strokes, infl
+
+
+def _tilt_score(col: np.ndarray | None, infl: np.ndarray, j: int, area: np.ndarray, target: float, v0: np.ndarray,
+                tol: float, v_max_mm_s: float) -> float:
+    """The tilt search's figure: the predicted area fraction within tolerance after a quick speed fit, with
+    column j of the influence matrix replaced by col (None: as it is)."""
+    if col is not None:
+        infl = infl.copy()
+        infl[:, j] = col
+    v = fit_speeds(infl, area, target, v0, tol, v_max_mm_s=v_max_mm_s, thorough=False)
+    return film_figures(infl @ (1.0 / v), area, target, tol)["within_tolerance_area_fraction"]
 
 
 def _fit_stroke_speeds(part: Part, rasters: tuple[PatchRaster, ...], scene: Scene, tree=None, reach=None,
@@ -659,7 +683,10 @@ def _fit_stroke_speeds(part: Part, rasters: tuple[PatchRaster, ...], scene: Scen
     strokes = [s for r in rasters for s in r.best.strokes]
     faces = fit_faces(part)
     pts, nrm, area = part.face_centers_mm[faces], part.face_normals[faces], part.face_areas_mm2[faces]
-    infl = stroke_influence(scene.gun, strokes, pts, nrm, part.mesh, step_mm=FIT_STEP_MM)
+    if helper is None or not refs:
+        helper, refs = Helper(), (part, tree, reach)
+    columns = helper.map(_influence_column, strokes, scene.gun, pts, nrm, refs[0])  # one per stroke
+    infl = np.column_stack(columns) if columns else np.zeros((len(pts), 0))
     v0 = np.array([s.speed_mm_s for s in strokes])
     target, tol = scene.coating.target_mm, scene.coating.tolerance
     if tree is not None:
@@ -689,6 +716,12 @@ def _fit_stroke_speeds(part: Part, rasters: tuple[PatchRaster, ...], scene: Scen
     return tuple(out), SpeedFit(speeds, before, after, film, tuple(dropped))
 
 
+def _ready_tree(part: Part) -> cKDTree:
+    """`surface_tree(part)[0]`, with the part's ray scene built too (one cast), ready for the rasters."""
+    first_hits(part.mesh, part.face_centers_mm[:1] + part.face_normals[:1], -part.face_normals[:1])
+    return surface_tree(part)[0]
+
+
 def _patch_raster(patch: Patch, part: Part, labels: np.ndarray, tree, gun, spacing: SpacingResult,
                   options: RasterOptions) -> PatchRaster | PlanningError:
     """One patch's `plan_patch`, or the PlanningError that says why it cannot be sprayed (a value, so
@@ -710,6 +743,12 @@ def plan(scene: Scene, part: Part | None = None, *, transition_cost=None, helper
     p = scene.planning
     with _stage("part", timings):
         part = load_part(scene) if part is None else part
+    # the helper optimises the spacing, then builds its own tree and ray scene of the part, while this
+    # process segments the part and builds its tree
+    spacing_task = helper.submit(optimise_spacing, scene.gun, scene.coating.target_mm, p.spacing_method,
+                                 scene.spacing_tolerance, p.v_max_mm_s)
+    shared_part = helper.share("plan.part", part)
+    shared_tree = helper.share_call("plan.tree", _ready_tree, shared_part)
     with _stage("segmentation", timings):
         params = segmentation_params(scene)
         count = None
@@ -721,15 +760,15 @@ def plan(scene: Scene, part: Part | None = None, *, transition_cost=None, helper
         labels = np.full(part.n_faces, -1, dtype=np.int64)
         for q in patches:
             labels[q.faces] = q.index
+    with _stage("surface", timings):
+        tree, tree_pts, tree_normals = surface_tree(part)
+        helper.set_local("plan.tree", tree)
     with _stage("spacing", timings):
-        spacing = optimise_spacing(scene.gun, scene.coating.target_mm, p.spacing_method, scene.spacing_tolerance,
-                                   p.v_max_mm_s)
+        spacing = spacing_task.result()
     with _stage("rasters", timings):
         options = replace(RasterOptions.from_planning(p), film_tolerance=scene.coating.tolerance)
         rasters, skipped = [], []
-        tree, tree_pts, tree_normals = surface_tree(part)
-        shared = (helper.share("plan.part", part), helper.share("plan.labels", labels),
-                  helper.share("plan.tree", tree))
+        shared = (shared_part, helper.share("plan.labels", labels), shared_tree)
         by_cost = sorted(patches, key=lambda q: -len(q.faces))  # the costly patches first, for the helper
         planned = dict(zip((q.index for q in by_cost),
                            helper.map(_patch_raster, by_cost, *shared, scene.gun, spacing, options)))
@@ -752,16 +791,16 @@ def plan(scene: Scene, part: Part | None = None, *, transition_cost=None, helper
                 raise PlanningError(f"{scene.source}: no strokes left after the edge strokes")
     reach_fixes: tuple[ReachFix, ...] = ()
     reach = robot_reach(scene) if p.reach_tilt else None
+    # the helper builds its own robot for the reach tests (a PyBullet client does not pickle)
+    shared_reach = None if reach is None else helper.share_call("plan.reach", robot_reach, scene, here=reach)
     if reach is not None:
         with _stage("reach", timings):
-            rasters, reach_fixes = _reachable_rasters(rasters, reach, part, tree, scene)
+            rasters, reach_fixes = _reachable_rasters(rasters, reach, part, tree, scene, helper, shared_reach)
     speed_fit = None
     if p.speed_fit:
         with _stage("speeds", timings):
-            refs = ()
-            if helper.parallel:  # the helper builds its own robot (a PyBullet client does not pickle)
-                refs = (shared[0], shared[2], helper.share_call("plan.reach", robot_reach, scene, here=reach))
-            rasters, speed_fit = _fit_stroke_speeds(part, rasters, scene, tree, reach, helper, refs)
+            rasters, speed_fit = _fit_stroke_speeds(part, rasters, scene, tree, reach, helper,
+                                                    (shared_part, shared_tree, shared_reach))
     with _stage("sequence", timings):
         endpoints = np.stack([np.stack([r.best.start_mm, r.best.end_mm]) for r in rasters])
         local = _sequence(endpoints, scene, transition_cost)

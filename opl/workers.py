@@ -24,6 +24,7 @@ import pickle
 import shutil
 import sys
 import tempfile
+import threading
 from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
@@ -36,6 +37,9 @@ WARM_IMPORTS = ("matplotlib", "matplotlib.pyplot", "rerun")
 #: Arrays of at least this many bytes travel between the processes as files in shared memory
 #: (/dev/shm), not through the pipe: 80 MB of film frames take 0.03 s that way against 0.25 s.
 BIG_ARRAY_BYTES = 1 << 20
+
+#: Name start of a helper's folder for big arrays, followed by the owning process id.
+FOLDER_PREFIX = "opl-helper-"
 
 _SHARED: dict[str, Any] = {}  # in the helper: the values `Helper.share` sent
 _FOLDER: list[str] = []  # in the helper: where its big arrays go (the folder of the Helper it serves)
@@ -99,6 +103,11 @@ def _store(key: str, packed: bytes) -> None:
     _SHARED[key] = _unpack(packed)
 
 
+def _keep_call(key: str, fn: Callable, *args):
+    _SHARED[key] = fn(*args)
+    return _SHARED[key]
+
+
 def _serve(folder: str) -> None:
     _FOLDER[:] = [folder]
 
@@ -116,6 +125,30 @@ def _warm(modules: Sequence[str]) -> None:
             importlib.import_module(name)
         except ImportError:
             pass  # whoever needs it reports the problem
+
+
+def _remove_stale_folders(root: str) -> None:
+    """Remove the big-array folders of helpers whose process is gone (a run killed before its clean-up)."""
+    try:
+        names = os.listdir(root)
+    except OSError:
+        return
+    for name in names:
+        if not name.startswith(FOLDER_PREFIX):
+            continue
+        pid = name[len(FOLDER_PREFIX):].split("-", 1)[0]
+        if pid.isdigit() and not _alive(int(pid)):
+            shutil.rmtree(os.path.join(root, name), ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # someone else's process
+        return True
+    return True
 
 
 def fork_is_safe() -> bool:
@@ -164,7 +197,9 @@ class Helper:
 
         sys.stdout.flush()  # else the child would print this process's buffered text again
         sys.stderr.flush()
-        folder = tempfile.mkdtemp(prefix="opl-helper-", dir="/dev/shm" if os.path.isdir("/dev/shm") else None)
+        root = "/dev/shm" if os.path.isdir("/dev/shm") else tempfile.gettempdir()
+        _remove_stale_folders(root)
+        folder = tempfile.mkdtemp(prefix=f"{FOLDER_PREFIX}{os.getpid()}-", dir=root)
         pool = ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("fork"))
         helper = cls(pool, folder)
         helper._pool.submit(_serve, folder)  # forks now, before this process goes on
@@ -191,6 +226,21 @@ class Helper:
             self._pool.submit(_store_call, key, fn, args)
         return Ref(key)
 
+    def keep(self, key: str, fn: Callable, *args) -> "Task":
+        """Compute fn(*args) in the helper (in call order) and keep it there under key, for later calls
+        to name by Ref(key); the returned Task's result brings it here too (without a helper process it
+        is computed here, when first asked for)."""
+        if self.broken:
+            self._local[key] = _Lazy(fn, args)
+            return Task(self, self.local, (key,), {}, None, [])
+        task = self.submit(_keep_call, key, fn, *args)
+        task._keeps = key
+        return task
+
+    def set_local(self, key: str, value) -> None:
+        """This process's value for a key the helper builds for itself (`share_call` without `here`)."""
+        self._local[key] = value
+
     def local(self, key: str):
         value = self._local[key]
         if isinstance(value, _Lazy):
@@ -214,17 +264,38 @@ class Helper:
         return Task(self, fn, args, kwargs, future, files)
 
     def map(self, fn: Callable, items: Sequence, *args, **kwargs) -> list:
-        """[fn(item, *args, **kwargs) for item in items], shared out: the helper takes items from the back
-        while this process takes them from the front, each item run once, by whichever gets to it first.
-        Put the costly items first."""
-        tasks = {i: self.submit(fn, items[i], *args, **kwargs) for i in reversed(range(len(items)))}
-        out: list = [None] * len(items)
-        for i in range(len(items)):
-            if tasks[i].take():
-                out[i] = tasks[i].result()
-        for i in range(len(items)):
-            if not tasks[i].taken:
-                out[i] = tasks[i].result()
+        """[fn(item, *args, **kwargs) for item in items], shared out: the helper and this process each take
+        the next unclaimed item, in order, whenever they are free (the helper is handed its next one as
+        its last one returns), so each item runs once. Put the costly items first."""
+        n = len(items)
+        if self.broken or n < 2:
+            return [self._here(fn, (item, *args), kwargs) for item in items]
+        lock = threading.Lock()
+        cursor = [0]  # items from cursor[0] on are unclaimed
+        theirs: dict[int, Task] = {}
+
+        def claim() -> int | None:
+            with lock:
+                if cursor[0] >= n:
+                    return None
+                cursor[0] += 1
+                return cursor[0] - 1
+
+        def hand_over(_done=None) -> None:
+            i = claim()
+            if i is not None:
+                task = theirs[i] = self.submit(fn, items[i], *args, **kwargs)
+                if task._future is not None:
+                    task._future.add_done_callback(hand_over)
+
+        out: list = [None] * n
+        mine = claim()  # this process starts on the first (costliest) item, the helper on the second
+        hand_over()
+        while mine is not None:
+            out[mine] = self._here(fn, (items[mine], *args), kwargs)
+            mine = claim()
+        for i, task in list(theirs.items()):
+            out[i] = task.result()
         return out
 
     def close(self) -> None:
@@ -255,6 +326,7 @@ class Task:
                  files: list[str]) -> None:
         self._helper, self._fn, self._args, self._kwargs, self._future = helper, fn, args, kwargs, future
         self._files = files  # the big arguments' files, which the helper removes when it reads them
+        self._keeps: str | None = None  # `Helper.keep`'s key: the result is kept here too
         self.taken = False
 
     def take(self) -> bool:
@@ -266,6 +338,12 @@ class Task:
         return self.taken
 
     def result(self):
+        value = self._result()
+        if self._keeps is not None:
+            self._helper._local[self._keeps] = value
+        return value
+
+    def _result(self):
         if self._future is not None:
             from concurrent.futures.process import BrokenProcessPool
 

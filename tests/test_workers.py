@@ -126,3 +126,20 @@ def test_start_refuses_to_fork_beside_other_threads(monkeypatch):
         thread.join()
     monkeypatch.setenv("OPL_HELPER", "0")
     assert not Helper.start().parallel
+
+
+def test_start_removes_the_folders_of_dead_runs(tmp_path, monkeypatch):
+    import subprocess
+    import sys
+
+    import opl.workers as workers
+
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    dead = tmp_path / f"{workers.FOLDER_PREFIX}{int(gone.stdout)}-abc"
+    live = tmp_path / f"{workers.FOLDER_PREFIX}{os.getpid()}-abc"
+    other = tmp_path / "opl-helper-notapid"
+    for d in (dead, live, other):
+        d.mkdir()
+        (d / "x.bin").write_bytes(b"0")
+    workers._remove_stale_folders(str(tmp_path))
+    assert not dead.exists() and live.exists() and other.exists()

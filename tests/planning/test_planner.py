@@ -108,8 +108,8 @@ def test_fixed_k_and_summary():
         g = [c["g"] for c in row["candidates"]]
         assert row["chosen"]["g"] == pytest.approx(max(c["g"] for c in row["candidates"] if c["chosen"]))
         assert len(g) >= 24
-    assert set(pl.timings_s) == {"part", "segmentation", "spacing", "rasters", "corners", "reach", "speeds", "sequence",
-                                 "toolpath"}
+    assert set(pl.timings_s) == {"part", "segmentation", "surface", "spacing", "rasters", "corners", "reach", "speeds",
+                                 "sequence", "toolpath"}
 
 
 def test_stage_errors_name_the_stage():
