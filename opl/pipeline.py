@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .coating import CoatingMap, SprayRecord, coating_sum, simulate_coating, split_record
+from .coating import CoatingMap, SprayRecord, coating_sum, simulate_coating
 from .errors import ConfigError, KinematicsError, TimingError
 from .planner import Clearance, Plan, PatchOrder, build_toolpath, plan
 from .raster import surface_tree
@@ -123,9 +123,29 @@ def resequence_by_time(robot, plan_: Plan) -> Plan:
     return replace(plan_, order=order, toolpath=toolpath)
 
 
-#: The coating runs as this many consecutive pieces of the record, whether or not a helper takes one
-#: (so the film is the same either way).
-COATING_PIECES = 2
+#: The record is coated in two pieces cut at the gun-off sample nearest this share of the gun-on time,
+#: whether or not a helper takes the first (so the film is the same either way). The first piece is the
+#: larger: in `run_scene` the helper starts on it while the execution simulates the rest.
+FIRST_PIECE_SHARE = 0.6
+
+
+def coating_cut(times_s: np.ndarray, gun_on: np.ndarray, share: float = FIRST_PIECE_SHARE) -> int | None:
+    """The index of the sample, starting a gun-off interval inside the record, nearest `share` of the
+    gun-on time (the first piece ends there and the second starts there); None where there is none."""
+    t, on = np.asarray(times_s, dtype=float), np.asarray(gun_on, dtype=bool)
+    if len(t) < 3:
+        return None
+    sprayed = np.concatenate([[0.0], np.cumsum(np.where(on[:-1], np.diff(t), 0.0))])  # gun-on time up to i
+    off = np.flatnonzero(~on[:-1])
+    off = off[(off > 0) & (off < len(t) - 1)]
+    if len(off) == 0 or sprayed[-1] <= 0:
+        return None
+    return int(off[np.argmin(np.abs(sprayed[off] - share * sprayed[-1]))])
+
+
+def _piece(record: SprayRecord, a: int, b: int) -> SprayRecord:
+    return SprayRecord(record.times_s[a:b + 1], record.apex_mm[a:b + 1], record.frames[a:b + 1],
+                       record.gun_on[a:b + 1])
 
 
 def _coat_piece(record: SprayRecord, gun, samples: SurfaceSamples, mesh, times: np.ndarray) -> CoatingMap:
@@ -133,25 +153,35 @@ def _coat_piece(record: SprayRecord, gun, samples: SurfaceSamples, mesh, times: 
 
 
 def film_over_time(gun, samples: SurfaceSamples, record: SprayRecord, frames: int, progress, mesh,
-                   helper: Helper | None = None, helper_samples=None) -> tuple[CoatingMap, FilmFrames]:
+                   helper: Helper | None = None, helper_samples=None, first=None) -> tuple[CoatingMap, FilmFrames]:
     """The final coating and cumulative film snapshots at `frames` + 1 evenly spaced times (from the
-    record's start to its end). The record is coated in COATING_PIECES consecutive pieces
-    (`opl.coating.split_record`), the later ones by the helper where there is one, and summed.
-    helper_samples: a Ref to the helper's copy of samples, if it has one."""
+    record's start to its end). The record is coated in two pieces (`coating_cut`), the first by the
+    helper where there is one, and summed. helper_samples: a Ref to the helper's copy of samples, if it
+    has one; first: the Task already coating the first piece (see `run_scene`)."""
     t = record.times_s
-    times = np.linspace(t[0], t[-1], frames + 1) if len(t) else np.zeros(1)
+    times = snapshot_times(t, frames)
     helper = Helper() if helper is None else helper
-    pieces = split_record(record, COATING_PIECES)
-    there = samples if helper_samples is None else helper_samples
-    tasks = [helper.submit(_coat_piece, r, gun, there, mesh, times) for r in pieces[1:]]
-    share = float(pieces[0].gun_on_time_s / max(record.gun_on_time_s, 1e-12))
-    first = simulate_coating(gun, samples, pieces[0], occluder_mesh=mesh, snapshot_times_s=times,
-                             progress=lambda f: progress(f * share))
-    coating = coating_sum([first] + [task.result() for task in tasks])
+    cut = coating_cut(t, record.gun_on)
+    if cut is None:
+        coating = simulate_coating(gun, samples, record, occluder_mesh=mesh, snapshot_times_s=times, progress=progress)
+    else:
+        if first is None:
+            there = samples if helper_samples is None else helper_samples
+            first = helper.submit(_coat_piece, _piece(record, 0, cut), gun, there, mesh, times)
+        last = _piece(record, cut, len(t) - 1)
+        share = float(last.gun_on_time_s / max(record.gun_on_time_s, 1e-12))
+        second = simulate_coating(gun, samples, last, occluder_mesh=mesh, snapshot_times_s=times,
+                                  progress=lambda f: progress(f * share))
+        coating = coating_sum([first.result(), second])
     progress(1.0)
     snaps = coating.snapshots.copy()
     snaps[-1] = coating.thickness_mm  # the last snapshot is the whole record
     return coating, FilmFrames(times, snaps)
+
+
+def snapshot_times(times_s: np.ndarray, frames: int) -> np.ndarray:
+    """`frames` + 1 evenly spaced times from the record's start to its end (s)."""
+    return np.linspace(times_s[0], times_s[-1], frames + 1) if len(times_s) else np.zeros(1)
 
 
 def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FILM_FRAMES,
@@ -166,6 +196,7 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
 
     clock = StageClock()
     robot = robot_for(scene)
+    helper.warm()  # the outputs' imports, in the first stretch the helper has nothing else to do
     with stage("plan", clock, show_progress) as progress:
         if scene.planning.sequencing_cost == "time":  # order by distance first, then by robot time
             planned = resequence_by_time(robot, plan(scene.with_planning(sequencing_cost="distance"),
@@ -174,9 +205,9 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
             planned = plan(scene, helper=helper)
         progress(1.0)
     mesh = planned.part.mesh
-    # the film's samples and the outputs' imports, while this process solves and times the robot's motion
+    # the film's samples, while this process solves and times the robot's motion
+    helper.idle()
     samples_task = helper.keep("run.samples", sample_surface, mesh, max_edge_for_gun(scene.gun))
-    helper.warm()
     with stage("kinematics", clock, show_progress) as progress:
         with SelfClearance(robot) as arm:  # strokes on branches where the arm keeps clear of itself
             joint_path = solve_toolpath(robot, planned.toolpath, self_clear=arm.clear)
@@ -187,8 +218,17 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
     # the collision check (the helper's, where there is one) and the execution run side by side
     checked = helper.submit(check_collisions, robot, trajectory.time_s, trajectory.q, part_mesh=mesh,
                             stride=COLLISION_STRIDE)
+    # the helper coats the first piece of the record as soon as the simulation has passed it
+    cut = coating_cut(trajectory.time_s, trajectory.gun_on)
+    first: list = []
+    occluder = (np.asarray(mesh.vertices), np.asarray(mesh.faces))
+
+    def coat_first(partial) -> None:
+        first.append(helper.submit(_coat_piece, SprayRecord.from_execution_log(partial), scene.gun,
+                                   Ref("run.samples"), occluder, snapshot_times(trajectory.time_s, film_frames)))
+
     with stage("execution", clock, show_progress) as progress:
-        log = execute(robot, trajectory, part_mesh=mesh)
+        log = execute(robot, trajectory, part_mesh=mesh, checkpoint=None if cut is None else (cut, coat_first))
         progress(1.0)
     with stage("collision", clock, show_progress) as progress:  # here: the wait for the helper's check
         collisions = checked.result()
@@ -196,9 +236,8 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
     with stage("coating", clock, show_progress) as progress:
         samples = samples_task.result()
         record = SprayRecord.from_execution_log(log)
-        coating, frames = film_over_time(scene.gun, samples, record, film_frames, progress,
-                                         (np.asarray(mesh.vertices), np.asarray(mesh.faces)), helper,
-                                         helper_samples=Ref("run.samples"))
+        coating, frames = film_over_time(scene.gun, samples, record, film_frames, progress, occluder, helper,
+                                         helper_samples=Ref("run.samples"), first=first[0] if first else None)
     clock.processes = 2 if helper.parallel else 1
     return RunResult(scene, planned, robot, joint_path, trajectory, collisions, log, samples, coating, frames, clock)
 

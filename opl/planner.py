@@ -691,6 +691,7 @@ def _fit_stroke_speeds(part: Part, rasters: tuple[PatchRaster, ...], scene: Scen
     target, tol = scene.coating.target_mm, scene.coating.tolerance
     if tree is not None:
         strokes, infl = _refine_tilts(strokes, infl, rasters, part, tree, reach, scene, area, helper, refs)
+    helper.idle()  # the final fit and the sequencing are this process's alone
     v = fit_speeds(infl, area, target, v0, tol, v_max_mm_s=p.v_max_mm_s, drop=True)
     before = film_figures(infl @ (1.0 / v0), area, target, tol)
     film = infl @ np.where(np.isfinite(v), 1.0 / v, 0.0)

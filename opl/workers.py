@@ -170,6 +170,7 @@ class Helper:
     def __init__(self, pool=None, folder: str | None = None) -> None:
         self._pool, self._folder = pool, folder
         self._local: dict[str, Any] = {}
+        self._later: list[tuple[Callable, tuple]] = []  # calls for the helper's next idle stretch
         self.broken = pool is None  # no helper process: every call runs here, in order
 
     @property
@@ -206,9 +207,16 @@ class Helper:
         return helper
 
     def warm(self, modules: Sequence[str] = WARM_IMPORTS) -> None:
-        """Have the helper import these modules next (where it would otherwise wait for work)."""
+        """Have the helper import these modules in its next idle stretch (`idle`)."""
         if not self.broken:
-            self._pool.submit(_warm, tuple(modules))
+            self._later.append((_warm, (tuple(modules),)))
+
+    def idle(self) -> None:
+        """Say that the helper will have nothing to do for a while (this process is on serial work): it
+        runs the calls queued for such a stretch (`warm`)."""
+        while self._later and not self.broken:
+            fn, args = self._later.pop(0)
+            self._pool.submit(fn, *args)
 
     def share(self, key: str, value) -> Ref:
         """Send value to the helper once, to be named by the returned Ref in later calls."""

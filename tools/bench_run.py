@@ -4,6 +4,7 @@ wall time against the painted cycle time (target: the chair at least 10x faster 
     .venv/bin/python tools/bench_run.py [--edge-strokes on|off] [--no-cli] [scene ...]
     # default: panel seat chair corner
 
+The pipeline runs with a helper process, as in `opl run` (opl.workers; OPL_HELPER=0 for one process).
 Besides the pipeline's wall time (what `opl run` prints: plan to film), each scene is also run end to end
 as `opl run SCENE --out TMP --no-progress` in a fresh process (start-up, imports and writing every output
 included: the `cli_s` column); --no-cli skips that.
@@ -39,6 +40,9 @@ def main(argv: list[str]) -> int:
     from opl.edges import faces_near_edges, sharp_edges
     from opl.pipeline import run_scene
     from opl.scene import load_scene
+    from opl.workers import Helper
+
+    helper = Helper.start()  # as `opl run` does: forked before any ray cast, here shared by every scene
 
     parser = argparse.ArgumentParser(prog="bench_run", description=__doc__.split("\n")[0])
     parser.add_argument("--edge-strokes", choices=("on", "off"), help="override the scenes' edge_strokes")
@@ -56,7 +60,7 @@ def main(argv: list[str]) -> int:
         if edge_override is not None:
             scene = scene.with_planning(edge_strokes=edge_override)
         start = time.perf_counter()
-        r = run_scene(scene, show_progress=False)
+        r = run_scene(scene, show_progress=False, helper=helper)
         wall = time.perf_counter() - start
         tol, goal = TARGETS.get(name, (scene.coating.tolerance, float("nan")))
         target = scene.coating.target_mm

@@ -15,6 +15,7 @@ import functools
 import math
 import time
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import pybullet as pb
@@ -118,19 +119,39 @@ def _setpoints(trajectory: JointTrajectory, dt_max: float):
         yield step, curve[:-1].tolist(), (np.diff(curve, axis=0) / step).tolist()
 
 
+def _log(trajectory: JointTrajectory, states: list, links: list, dt_max: float, wall_s: float) -> ExecutionLog:
+    """The ExecutionLog of the first len(states) trajectory samples from PyBullet's raw states."""
+    k = len(states)
+    joint = np.array([[s[:2] for s in st] for st in states])  # (k, 6, 2): position, velocity
+    position_mm = np.array([p for p, _ in links]) / MM
+    rotation = Rotation.from_quat(np.array([o for _, o in links])).as_matrix()
+    return ExecutionLog(
+        time_s=trajectory.time_s[:k].copy(), q=joint[:, :, 0], qd=joint[:, :, 1], tcp_position_mm=position_mm,
+        tcp_quaternion_xyzw=canonical_quaternions(rotation), tcp_rotation=rotation,
+        gun_on=trajectory.gun_on[:k].copy(), patch=trajectory.patch[:k].copy(),
+        commanded_tcp_mm=trajectory.tcp_position_mm[:k].copy(), physics_rate_hz=1.0 / dt_max, wall_time_s=wall_s,
+    )
+
+
 def execute(robot: RobotModel, trajectory: JointTrajectory, part_mesh=None,
             physics_rate_hz: float = DEFAULT_PHYSICS_RATE_HZ, gravity: bool = True,
-            position_gain: float = POSITION_GAIN, velocity_gain: float = VELOCITY_GAIN) -> ExecutionLog:
+            position_gain: float = POSITION_GAIN, velocity_gain: float = VELOCITY_GAIN,
+            checkpoint: tuple[int, Callable[[ExecutionLog], None]] | None = None) -> ExecutionLog:
     """Simulate `trajectory` (commanded joints) in PyBullet and log what the robot did.
 
     part_mesh: trimesh-like mesh in world mm (static, concave) or None. physics_rate_hz >= 240.
+    checkpoint: (k, fn): fn gets the log of samples 0..k as soon as the simulation has reached sample k
+    (to start work on the first part of the motion while the rest is simulated); the returned log is the
+    same either way.
     """
     if not (physics_rate_hz >= 240.0 and math.isfinite(physics_rate_hz)):
         raise ConfigError(f"physics_rate_hz = {physics_rate_hz} must be >= 240")
     n = len(trajectory)
     if n == 0:
         raise ConfigError("execute: the trajectory is empty")
-    t = trajectory.time_s
+    stop, then = (-1, None) if checkpoint is None else checkpoint
+    if checkpoint is not None and not (0 <= stop < n):
+        raise ConfigError(f"execute: checkpoint sample {stop} is not in 0..{n - 1}")
     dt_max = 1.0 / physics_rate_hz
     started = time.perf_counter()
     with BulletWorld(robot, part_mesh=part_mesh, floor=False, gravity=gravity, time_step_s=dt_max) as world:
@@ -142,6 +163,8 @@ def execute(robot: RobotModel, trajectory: JointTrajectory, part_mesh=None,
         # Raw PyBullet states per sample (converted to arrays once, after the loop).
         states = [pb.getJointStates(body, joints, physicsClientId=c)]
         links = [pb.getLinkState(body, tcp, computeForwardKinematics=1, physicsClientId=c)[4:6]]
+        if stop == 0:
+            then(_log(trajectory, states, links, dt_max, time.perf_counter() - started))
         for step, targets, velocities in _setpoints(trajectory, dt_max):
             if abs(step - current_step) > 1e-12:
                 pb.setTimeStep(step, physicsClientId=c)
@@ -153,14 +176,6 @@ def execute(robot: RobotModel, trajectory: JointTrajectory, part_mesh=None,
                 pb.stepSimulation(physicsClientId=c)
             states.append(pb.getJointStates(body, joints, physicsClientId=c))
             links.append(pb.getLinkState(body, tcp, computeForwardKinematics=1, physicsClientId=c)[4:6])
-    joint = np.array([[s[:2] for s in st] for st in states])  # (n, 6, 2): position, velocity
-    q_log, qd_log = joint[:, :, 0], joint[:, :, 1]
-    position_mm = np.array([p for p, _ in links]) / MM
-    rotation = Rotation.from_quat(np.array([o for _, o in links])).as_matrix()
-    wall = time.perf_counter() - started
-    return ExecutionLog(
-        time_s=t.copy(), q=q_log, qd=qd_log, tcp_position_mm=position_mm,
-        tcp_quaternion_xyzw=canonical_quaternions(rotation), tcp_rotation=rotation,
-        gun_on=trajectory.gun_on.copy(), patch=trajectory.patch.copy(),
-        commanded_tcp_mm=trajectory.tcp_position_mm.copy(), physics_rate_hz=1.0 / dt_max, wall_time_s=wall,
-    )
+            if len(states) == stop + 1:
+                then(_log(trajectory, states, links, dt_max, time.perf_counter() - started))
+    return _log(trajectory, states, links, dt_max, time.perf_counter() - started)

@@ -55,10 +55,10 @@ def test_chair_groups_and_what_the_robot_sees():
     assert {"cushion", "backrest", "leg_front_left", "leg_front_right"} <= painted_groups
     # the backrest's front below the cushion top is hidden inside the cushion: not painted
     back = part.face_group == part.group_names.index("backrest")
-    hidden = back & (n[:, 0] < -0.9) & (part.face_centers_mm[:, 2] < 530)
+    lo, hi = part.mesh.bounds  # on a 135 mm stand, 0.79-1.29 m in front of the robot
+    hidden = back & (n[:, 0] < -0.9) & (part.face_centers_mm[:, 2] < lo[2] + 470)
     assert hidden.any() and not m[hidden].any()
-    lo, hi = part.mesh.bounds  # on a 60 mm grate, within the robot's comfortable reach
-    assert 650 <= lo[0] and hi[0] <= 1200 and lo[2] == pytest.approx(60.0) and hi[2] <= 1000
+    assert 750 <= lo[0] and hi[0] <= 1300 and lo[2] == pytest.approx(135.0) and hi[2] <= 1050
 
 
 def test_placement_order_units_scale_rotate_translate():

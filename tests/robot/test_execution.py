@@ -65,3 +65,19 @@ def test_tracking_error_is_measured_not_assumed(robot, panel_trajectory):
 def test_physics_rate_is_checked(robot, panel_trajectory):
     with pytest.raises(ConfigError, match="physics_rate_hz"):
         execute(robot, panel_trajectory, physics_rate_hz=100.0)
+
+
+def test_checkpoint_gets_the_first_samples_of_the_same_log(robot, panel_trajectory, executed):
+    """The log handed over mid-run is the full log's first k + 1 samples, bit for bit."""
+    got = []
+    k = len(panel_trajectory) // 3
+    full = execute(robot, panel_trajectory, checkpoint=(k, got.append))
+    assert len(got) == 1 and len(got[0]) == k + 1
+    for name in ("time_s", "q", "qd", "tcp_position_mm", "tcp_quaternion_xyzw", "gun_on", "commanded_tcp_mm"):
+        np.testing.assert_array_equal(getattr(got[0], name), getattr(full, name)[: k + 1], err_msg=name)
+        np.testing.assert_array_equal(getattr(full, name), getattr(executed, name), err_msg=name)
+    first = []
+    execute(robot, panel_trajectory, checkpoint=(0, first.append))
+    assert len(first[0]) == 1
+    with pytest.raises(ConfigError, match="checkpoint sample"):
+        execute(robot, panel_trajectory, checkpoint=(len(panel_trajectory), got.append))
