@@ -187,12 +187,59 @@ def _write_recording(data, path: Path) -> dict[str, Path]:
     return {"recording.rrd": write_recording(data, path)}
 
 
+def _write_early(writer, tmp: Path, *args) -> Path:
+    return writer(tmp, *args)
+
+
+class EarlyFiles:
+    """The CSVs a run can write before it ends: trajectory.csv once the motion is timed, executed.csv
+    once it is executed; the helper writes them in its idle stretches meanwhile. Each goes to a hidden
+    temporary file beside its target, renamed onto it by `commit` with the rest of the outputs, so a run
+    that fails leaves no new file (`discard`) and the earlier run's files stay. Call it as run_scene's
+    on_stage."""
+
+    def __init__(self, out_dir: Path, helper: Helper, robot) -> None:
+        self.out_dir, self.helper, self.robot = Path(out_dir), helper, robot
+        self._tasks: dict[str, tuple] = {}
+
+    def __call__(self, stage: str, value) -> None:
+        from .robot.trajectory_csv import write_execution_csv, write_trajectory_csv
+
+        writer = {"trajectory": ("trajectory.csv", write_trajectory_csv),
+                  "execution": ("executed.csv", write_execution_csv)}.get(stage)
+        if writer is None:
+            return
+        name, write = writer
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        tmp = self.out_dir / f".{name}.{os.getpid()}.early.tmp"
+        self._tasks[name] = (self.helper.submit(_write_early, write, tmp, self.robot, value), tmp)
+
+    def commit(self) -> dict[str, Path]:
+        """Wait for the files and move them into place; returns {name: path}."""
+        done = {}
+        for name, (task, tmp) in self._tasks.items():
+            task.result()
+            os.replace(tmp, self.out_dir / name)
+            done[name] = self.out_dir / name
+        self._tasks = {}
+        return done
+
+    def discard(self) -> None:
+        for _name, (task, tmp) in self._tasks.items():
+            try:
+                task.result()
+            except Exception:  # noqa: BLE001 - the run's own error is the one to report
+                pass
+            Path(tmp).unlink(missing_ok=True)
+        self._tasks = {}
+
+
 def write_outputs(result, out_dir: Path, *, recording: bool = True, plots: bool = True,
-                  helper: Helper | None = None) -> tuple[dict[str, Path], dict]:
+                  helper: Helper | None = None, early: EarlyFiles | None = None) -> tuple[dict[str, Path], dict]:
     """Write every output of a run into out_dir; returns ({name: path}, the report). helper: an
     `opl.workers.Helper`; where it runs a process, that process draws the plots and writes the recording
     (it has imported matplotlib and rerun meanwhile) while this one writes the CSVs; else a child forked
-    here draws the plots and writes two of the CSVs."""
+    here draws the plots and writes two of the CSVs. early: the run's `EarlyFiles`, moved into place here."""
     from .robot.trajectory_csv import write_execution_csv, write_trajectory_csv
 
     out_dir = Path(out_dir)
@@ -205,12 +252,17 @@ def write_outputs(result, out_dir: Path, *, recording: bool = True, plots: bool 
                                        replace(result.coating, snapshots=None), out_dir))
         if recording:
             tasks.append(helper.submit(_write_recording, run_recording_data(result), out_dir / "recording.rrd"))
-        written = {"trajectory.csv": write_trajectory_csv(out_dir / "trajectory.csv", robot, result.trajectory),
-                   "executed.csv": write_execution_csv(out_dir / "executed.csv", robot, result.execution),
-                   "coating.csv": write_coating_csv(out_dir / "coating.csv", result.coating)}
+        written = {"coating.csv": write_coating_csv(out_dir / "coating.csv", result.coating)}
+        if early is None:
+            written["trajectory.csv"] = write_trajectory_csv(out_dir / "trajectory.csv", robot, result.trajectory)
+            written["executed.csv"] = write_execution_csv(out_dir / "executed.csv", robot, result.execution)
+        else:
+            written.update(early.commit())
         for task in tasks:
             written.update(task.result())
     else:
+        if early is not None:
+            early.discard()  # written again below
         # the child: the plots, coating.csv and trajectory.csv; here: executed.csv and the recording (about
         # even on the chair); first, as the child's share is the longer one to start
         child = [

@@ -185,9 +185,12 @@ def snapshot_times(times_s: np.ndarray, frames: int) -> np.ndarray:
 
 
 def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FILM_FRAMES,
-              helper: Helper | None = None) -> RunResult:
+              helper: Helper | None = None, on_stage=None) -> RunResult:
     """Plan, time, execute and coat the scene's part (module docstring). helper: an `opl.workers.Helper`
-    that takes a share of the work on the second core (the result is the same with or without one)."""
+    that takes a share of the work on the second core (the result is the same with or without one).
+    on_stage: called as on_stage("trajectory", JointTrajectory) and on_stage("execution", ExecutionLog)
+    as soon as each is ready (`opl.outputs.EarlyFiles` starts writing their CSVs then)."""
+    on_stage = (lambda name, value: None) if on_stage is None else on_stage
     helper = Helper() if helper is None else helper
     from .robot.collision import SelfClearance, check_collisions
     from .robot.execution import execute
@@ -215,6 +218,7 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
     with stage("timing", clock, show_progress) as progress:
         trajectory = time_joint_path(robot, joint_path, part_mesh=mesh)
         progress(1.0)
+    on_stage("trajectory", trajectory)
     # the collision check (the helper's, where there is one) and the execution run side by side
     checked = helper.submit(check_collisions, robot, trajectory.time_s, trajectory.q, part_mesh=mesh,
                             stride=COLLISION_STRIDE)
@@ -230,6 +234,7 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
     with stage("execution", clock, show_progress) as progress:
         log = execute(robot, trajectory, part_mesh=mesh, checkpoint=None if cut is None else (cut, coat_first))
         progress(1.0)
+    on_stage("execution", log)
     with stage("collision", clock, show_progress) as progress:  # here: the wait for the helper's check
         collisions = checked.result()
         progress(1.0)

@@ -70,11 +70,19 @@ def run(args) -> int:
     out_dir = Path(args.out) if args.out else Path("out") / scene.name
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError(f"--out {out_dir}: exists and is not a folder")
+    from ..outputs import EarlyFiles
+    from ..pipeline import robot_for
     from ..workers import Helper
 
     with Helper.start() as helper:  # the second core: forked now, before any Embree or PyBullet state
-        result = run_scene(scene, show_progress=not args.no_progress, helper=helper)
-        written, report = write_outputs(result, out_dir, recording=not args.no_recording, helper=helper)
+        early = EarlyFiles(out_dir, helper, robot_for(scene))  # CSVs the helper writes while the run goes on
+        try:
+            result = run_scene(scene, show_progress=not args.no_progress, helper=helper, on_stage=early)
+            written, report = write_outputs(result, out_dir, recording=not args.no_recording, helper=helper,
+                                            early=early)
+        except BaseException:
+            early.discard()
+            raise
     from ..cli import STARTED_S
 
     print(f"opl run {scene.name}:")
