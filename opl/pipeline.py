@@ -216,7 +216,7 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
             joint_path = solve_toolpath(robot, planned.toolpath, self_clear=arm.clear)
         progress(1.0)
     with stage("timing", clock, show_progress) as progress:
-        trajectory = time_joint_path(robot, joint_path, part_mesh=mesh)
+        trajectory = time_joint_path(robot, joint_path, part_mesh=mesh, helper=helper)
         progress(1.0)
     on_stage("trajectory", trajectory)
     # the collision check (the helper's, where there is one) and the execution run side by side

@@ -37,9 +37,17 @@ SEARCH_SWEEPS = 1
 
 @dataclass(frozen=True)
 class Move:
-    """One ruckig trajectory between two joint states; `evaluate(t)` gives q, qd, qdd (m, 6)."""
+    """One ruckig trajectory between two joint states; `evaluate(t)` gives q, qd, qdd (m, 6). It pickles
+    as its inputs (robot, start and target states) and is computed again where it is loaded (ruckig's
+    trajectories do not pickle; the same inputs give the same trajectory)."""
 
     trajectory: ruckig.Trajectory
+    inputs: tuple | None = None  # (robot, start, target) as given to ruckig
+
+    def __reduce__(self):
+        if self.inputs is None:
+            raise TypeError("a Move made without its inputs does not pickle")
+        return _recomputed, self.inputs
 
     @property
     def duration_s(self) -> float:
@@ -82,10 +90,17 @@ def _ruckig_once(robot: RobotModel, start, target) -> Move | None:
         return None
     if result not in _RUCKIG_OK:
         return None
-    move = Move(traj)
+    move = Move(traj, (robot, start, target))
     lo, hi = move.extrema()
     if np.any(lo < robot.lower_rad - 1e-9) or np.any(hi > robot.upper_rad + 1e-9):
         return None
+    return move
+
+
+def _recomputed(robot: RobotModel, start, target) -> Move:
+    move = _ruckig_once(robot, start, target)
+    if move is None:  # cannot happen for inputs that gave a move before
+        raise RuntimeError("ruckig found no move for inputs it solved before")
     return move
 
 

@@ -430,7 +430,7 @@ def _lift_of(position_mm, stroke_end: tuple[np.ndarray, np.ndarray]) -> float:
 def time_joint_path(robot: RobotModel, joint_path: JointPath,
                     sample_rate_hz: float = DEFAULT_SAMPLE_RATE_HZ, q_start=None,
                     end_at_home: bool = True, part_mesh=None, floor: bool | None = None,
-                    margin_mm: float = CLEARANCE_MARGIN_MM) -> JointTrajectory:
+                    margin_mm: float = CLEARANCE_MARGIN_MM, helper=None) -> JointTrajectory:
     """Time `joint_path` into one JointTrajectory sampled every 1 / sample_rate_hz seconds.
 
     The program starts at rest at `q_start` (default: home) and ends at rest at home (or at its last
@@ -440,6 +440,7 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
     it and the floor (`floor`, default: with a part) at CLEARANCE_CHECK_RATE_HZ; a move with a link
     within `margin_mm` is re-planned along RETRY_ROUTES and the route with the fewest contacts kept
     (JointTrajectory.moves says which, and what remains). Raises TimingError if a piece cannot be timed.
+    helper: an opl.workers.Helper that checks a share of the moves (the trajectory is the same without).
     """
     if not (math.isfinite(sample_rate_hz) and sample_rate_hz > 0):
         raise ConfigError(f"sample_rate_hz = {sample_rate_hz} must be > 0")
@@ -506,7 +507,11 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
         use_floor = part_mesh is not None if floor is None else bool(floor)
         with ClearanceChecker(robot, part_mesh=part_mesh, floor=use_floor, margin_mm=margin_mm,
                               self_collision=True) as checker:
-            routes, found = _clear_moves(robot, checker, chains, ends, strokes, gaps)
+            shared = None
+            if helper is not None and helper.parallel:
+                shared = helper.share_call("timing.checker", _open_checker, robot, part_mesh, use_floor, margin_mm,
+                                           here=checker)
+            routes, found = _clear_moves(robot, checker, chains, ends, strokes, gaps, helper, shared)
     pieces: list = []
     reports: list[GunOffMove] = []
     clock = 0.0
@@ -530,33 +535,55 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
 
 
 def _clear_moves(robot: RobotModel, checker, chains: dict, ends, strokes: list[SegmentJoints],
-                 gaps: list[_Gap]) -> tuple[dict[int, str], dict[int, int]]:
+                 gaps: list[_Gap], helper=None, shared_checker=None) -> tuple[dict[int, str], dict[int, int]]:
     """Check every gun-off chain with `checker` (a collision.ClearanceChecker) and re-plan the ones in
     contact (in place in `chains`): the planned route, then RETRY_ROUTES, keeping the one with the
     fewest contact samples. Where a stroke a chain joins is itself in contact no lift clears it; only
-    the direct move is tried then. Returns the route name and the contact samples per gap."""
-    routes = {g: "planned" for g in chains}
-    found: dict[int, int] = {}
+    the direct move is tried then. Returns the route name and the contact samples per gap. The gaps are
+    shared with `helper` (an opl.workers.Helper; shared_checker: its checker)."""
+    from opl.workers import Helper
+
+    if helper is None or shared_checker is None:
+        helper, shared_checker = Helper(), checker
     lift_default = _planned_lift(strokes, gaps) or DEFAULT_LIFT_MM
-    for g, chain in chains.items():
-        found[g] = _chain_contacts(checker, chain)
-        if found[g] == 0:
+    order = sorted(chains, key=lambda g: -chains[g].duration_s)  # the longest moves first
+    items = [(chains[g], ends(g), gaps[g], {k: strokes[k] for k in (gaps[g].before, gaps[g].after) if k is not None})
+             for g in order]
+    routes, found = {}, {}
+    for g, (name, chain, got) in zip(order, helper.map(_gap_route, items, robot, shared_checker, lift_default)):
+        chains[g], routes[g], found[g] = chain, name, got
+    return {g: routes[g] for g in chains}, {g: found[g] for g in chains}
+
+
+def _gap_route(item: tuple, robot: RobotModel, checker, lift_default: float) -> tuple[str, Chain, int]:
+    """One gap of `_clear_moves`: (route name, chain, contact samples) of the route kept."""
+    chain, (start, end), gap, strokes = item
+    found = _chain_contacts(checker, chain)
+    name = "planned"
+    if found == 0:
+        return name, chain, 0
+    if checker.in_contact(start[0]) or checker.in_contact(end[0]):
+        alternatives = [("direct", np.zeros((0, 6)))] if gap.vias else []
+    else:
+        alternatives = _retry_routes(robot, strokes, gap, lift_default)
+    for alt_name, vias in alternatives:
+        alt = chain_moves(robot, start, vias, end)
+        if alt is None:
             continue
-        start, end = ends(g)
-        if checker.in_contact(start[0]) or checker.in_contact(end[0]):
-            alternatives = [("direct", np.zeros((0, 6)))] if gaps[g].vias else []
-        else:
-            alternatives = _retry_routes(robot, strokes, gaps[g], lift_default)
-        for name, vias in alternatives:
-            alt = chain_moves(robot, start, vias, end)
-            if alt is None:
-                continue
-            got = _chain_contacts(checker, alt, limit=found[g])
-            if got < found[g]:
-                chains[g], routes[g], found[g] = alt, name, got
-            if got == 0:
-                break
-    return routes, found
+        got = _chain_contacts(checker, alt, limit=found)
+        if got < found:
+            chain, name, found = alt, alt_name, got
+        if got == 0:
+            break
+    return name, chain, found
+
+
+def _open_checker(robot: RobotModel, part_mesh, floor: bool, margin_mm: float):
+    """A ClearanceChecker for the helper process, open for as long as it lives."""
+    from opl.robot.collision import ClearanceChecker
+
+    return ClearanceChecker(robot, part_mesh=part_mesh, floor=floor, margin_mm=margin_mm,
+                            self_collision=True).__enter__()
 
 
 def _planned_lift(strokes: list[SegmentJoints], gaps: list[_Gap]) -> float:

@@ -68,3 +68,17 @@ def test_move_past_a_joint_limit_is_refused(robot):
     start = (q, np.array([3.0, 0.0, 0.0, 0.0, 0.0, 0.0]), np.zeros(6))  # j1 at 3 rad/s, 0.01 rad from its limit
     assert ruckig_move(robot, start, rest(q)) is None  # it cannot stop before the limit
     assert chain_moves(robot, start, np.zeros((0, 6)), rest(q)) is None
+
+
+def test_a_chain_pickles_as_its_inputs_and_comes_back_the_same(robot):
+    """Moves cross to the helper process as their ruckig inputs and are solved again there."""
+    import pickle
+
+    q0, q2 = robot.home_q_rad, robot.home_q_rad + np.array([0.6, -0.2, 0.3, 0.5, -0.4, 0.8])
+    chain = chain_moves(robot, rest(q0), [0.5 * (q0 + q2) + 0.05], rest(q2))
+    back = pickle.loads(pickle.dumps(chain))
+    assert len(back.moves) == len(chain.moves)
+    t = np.linspace(0.0, chain.duration_s, 57)
+    for got, want in zip(back.evaluate(t), chain.evaluate(t)):
+        np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(back.pass_through_rad_s, chain.pass_through_rad_s)
