@@ -125,8 +125,17 @@ def recording_data(scene, robot, log, samples, film_frames, *, face_patch, plann
     )
 
 
-def write_film_plots(scene, part, coating, out_dir: Path) -> dict[str, Path]:
-    """The film-thickness histogram (faces to be painted) and a picture of the part coloured by film."""
+def film_picture(coating, scene):
+    """The film picture's rendered panels (`opl.plots.film_views`): numpy only, for `write_film_plots`."""
+    from .plots import film_views
+
+    s = coating.samples
+    return film_views(s.vertices_mm, s.faces, coating.thickness_mm, scene.coating.target_mm, scene.coating.tolerance)
+
+
+def write_film_plots(scene, part, coating, out_dir: Path, views=None) -> dict[str, Path]:
+    """The film-thickness histogram (faces to be painted) and a picture of the part coloured by film
+    (views: its panels from `film_picture`, if rendered already)."""
     from .plots import plot_part_film, plot_thickness_histogram
 
     samples = coating.samples
@@ -136,7 +145,7 @@ def write_film_plots(scene, part, coating, out_dir: Path) -> dict[str, Path]:
         "thickness_histogram.png": plot_thickness_histogram(
             coating.thickness_mm[mask], samples.areas_mm2[mask], target, tol, out_dir / "thickness_histogram.png"),
         "film.png": plot_part_film(samples.vertices_mm, samples.faces, coating.thickness_mm, target, tol,
-                                   out_dir / "film.png", title=f"{scene.name}: film thickness"),
+                                   out_dir / "film.png", title=f"{scene.name}: film thickness", views=views),
     }
 
 
@@ -247,9 +256,10 @@ def write_outputs(result, out_dir: Path, *, recording: bool = True, plots: bool 
     robot = result.robot
     if helper is not None and helper.parallel:
         tasks = []
-        if plots:  # the film plots need the final film only, not the 61 snapshots
+        if plots:  # the film plots need the final film only, not the 61 snapshots; the picture is rendered here
             tasks.append(helper.submit(write_film_plots, result.scene, result.plan.part,
-                                       replace(result.coating, snapshots=None), out_dir))
+                                       replace(result.coating, snapshots=None), out_dir,
+                                       film_picture(result.coating, result.scene)))
         if recording:
             tasks.append(helper.submit(_write_recording, run_recording_data(result), out_dir / "recording.rrd"))
         written = {"coating.csv": write_coating_csv(out_dir / "coating.csv", result.coating)}

@@ -9,6 +9,7 @@ thin, green within tolerance, red where thick. Tolerances are relative: a film t
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -183,29 +184,18 @@ def _views(view) -> list[tuple[str, float, float]]:
     return out
 
 
-def plot_part_film(
-    vertices,
-    faces,
-    face_thickness_mm,
-    target_mm: float,
-    tolerance: float,
-    path: str | os.PathLike,
-    view=("iso", "iso_back"),
-    *,
-    resolution_px: int = RENDER_PX,
-    title: str | None = None,
-) -> Path:
-    """A picture of the part coloured by film thickness, with a colour bar; PNG at `path`.
+@dataclass(frozen=True)
+class FilmViews:
+    """The film picture's panels, rendered (`film_views`): per panel its label, RGB image (h, w, 3) in
+    [0, 1] and extent (x0, x1, y0, y1) mm; and the area fraction within tolerance (for the title)."""
 
-    vertices (n, 3) mm, faces (f, 3) int, face_thickness_mm (f,). view: a name from VIEWS, an
-    (elev_deg, azim_deg) pair, or a list of up to 4 of them (one panel each). Orthographic projection,
-    every face drawn by the z-buffered renderer `opl.render` (the nearest face at each pixel, whatever the
-    mesh size) at RENDER_SUPERSAMPLE x resolution_px on the panel's long side and box-filtered down, each
-    face shaded by its angle to the viewer.
-    """
-    from matplotlib.cm import ScalarMappable
-    from matplotlib.figure import Figure
+    panels: tuple[tuple[str, np.ndarray, tuple[float, float, float, float]], ...]
+    within_fraction: float
 
+
+def film_views(vertices, faces, face_thickness_mm, target_mm: float, tolerance: float, view=("iso", "iso_back"),
+               *, resolution_px: int = RENDER_PX) -> FilmViews:
+    """The panels of `plot_part_film`, rendered (numpy only: no matplotlib)."""
     from .render import downsample, rasterize
 
     _check_target(target_mm, tolerance)
@@ -220,8 +210,6 @@ def plot_part_film(
         raise GeometryError(f"faces index vertices {f.min()}..{f.max()}: want 0..{len(v) - 1}")
     if not (isinstance(resolution_px, int) and 16 <= resolution_px <= 4096):
         raise ConfigError(f"resolution_px = {resolution_px!r}: want an int in 16..4096")
-    panels = _views(view)
-
     tri = v[f]  # (f, 3, 3)
     area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
     frac = within_fraction(th, area, target_mm, tolerance) if area.sum() > 0 else float("nan")
@@ -229,13 +217,8 @@ def plot_part_film(
     nn = np.linalg.norm(normals, axis=1, keepdims=True)
     normals = np.divide(normals, nn, out=np.zeros_like(normals), where=nn > 0)
     base = film_rgba(th, target_mm, tolerance)[:, :3] / 255.0
-    vmax = 2.0 * target_mm
-
-    width = 5.2 * len(panels) + 1.0
-    fig = Figure(figsize=(width, 5.0))
-    gs = fig.add_gridspec(1, len(panels) + 1, width_ratios=[1.0] * len(panels) + [0.05])
-    for i, (label, elev, azim) in enumerate(panels):
-        ax = fig.add_subplot(gs[0, i])
+    panels = []
+    for label, elev, azim in _views(view):
         m = _view_matrix(elev, azim)
         p = tri @ m.T  # (f, 3, 3): screen x, y, depth (towards the viewer)
         shade = 0.45 + 0.55 * np.abs(normals @ m[2])  # two-sided Lambert, light from the viewer
@@ -247,9 +230,47 @@ def plot_part_film(
         w_px, h_px = (max(1, int(round(float(e) * size))) for e in (hi - lo))
         xy = np.stack([(p[:, :, 0] - lo[0]) * size, (hi[1] - p[:, :, 1]) * size], axis=-1)
         image = downsample(rasterize(xy, p[:, :, 2], colours, w_px, h_px), RENDER_SUPERSAMPLE)
-        ax.imshow(image, extent=(lo[0], hi[0], lo[1], hi[1]), interpolation="antialiased", origin="upper")
-        ax.set_xlim(lo[0], hi[0])
-        ax.set_ylim(lo[1], hi[1])
+        panels.append((label, image, (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]))))
+    return FilmViews(tuple(panels), float(frac))
+
+
+def plot_part_film(
+    vertices,
+    faces,
+    face_thickness_mm,
+    target_mm: float,
+    tolerance: float,
+    path: str | os.PathLike,
+    view=("iso", "iso_back"),
+    *,
+    resolution_px: int = RENDER_PX,
+    title: str | None = None,
+    views: FilmViews | None = None,
+) -> Path:
+    """A picture of the part coloured by film thickness, with a colour bar; PNG at `path`.
+
+    vertices (n, 3) mm, faces (f, 3) int, face_thickness_mm (f,). view: a name from VIEWS, an
+    (elev_deg, azim_deg) pair, or a list of up to 4 of them (one panel each). Orthographic projection,
+    every face drawn by the z-buffered renderer `opl.render` (the nearest face at each pixel, whatever the
+    mesh size) at RENDER_SUPERSAMPLE x resolution_px on the panel's long side and box-filtered down, each
+    face shaded by its angle to the viewer. views: the panels already rendered by `film_views` with
+    these arguments (then only the figure is drawn here).
+    """
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.figure import Figure
+
+    if views is None:
+        views = film_views(vertices, faces, face_thickness_mm, target_mm, tolerance, view,
+                           resolution_px=resolution_px)
+    vmax = 2.0 * target_mm
+    width = 5.2 * len(views.panels) + 1.0
+    fig = Figure(figsize=(width, 5.0))
+    gs = fig.add_gridspec(1, len(views.panels) + 1, width_ratios=[1.0] * len(views.panels) + [0.05])
+    for i, (label, image, (x0, x1, y0, y1)) in enumerate(views.panels):
+        ax = fig.add_subplot(gs[0, i])
+        ax.imshow(image, extent=(x0, x1, y0, y1), interpolation="antialiased", origin="upper")
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
         ax.set_aspect("equal")
         ax.set_axis_off()
         ax.set_title(label, fontsize=10)
@@ -261,7 +282,8 @@ def plot_part_film(
     bar.set_ticks(ticks)
     bar.set_ticklabels([f"{x:.3g}" for x in ticks])
     bar.set_label("film thickness (mm)")
-    default = f"Predicted film: target {target_mm:g} mm ±{tolerance:.0%} ({frac:.1%} of the area within)"
+    default = (f"Predicted film: target {target_mm:g} mm ±{tolerance:.0%} "
+               f"({views.within_fraction:.1%} of the area within)")
     fig.suptitle(title or default)
     fig.subplots_adjust(left=0.02, right=0.93, bottom=0.04, top=0.88, wspace=0.05)
     return _save(fig, path, dpi=110)
