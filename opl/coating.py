@@ -23,48 +23,57 @@ step changes no sample's film by more than 3e-4 of the peak film (1e-3 relative 
 5 % of the peak) for the double-beta gun, and 5e-4 (2e-3) for the parabolic gun.
 
 Culling. Samples are sorted along a Morton curve inside six normal-direction classes and grouped into a
-tree: leaves of LEAF_SIZE consecutive samples, BRANCHING children per node, each node with a bounding
+tree: leaves of LEAF_SIZE consecutive samples (a jump of LEAF_JUMP sample edges along the curve starts a
+new leaf, so no leaf spans two distant stretches), BRANCHING children per node, each node with a bounding
 sphere and a normal cone (exact per leaf; a parent's bound the child spheres and cones). GROUP_SIZE
 consecutive poses walk the tree together (their middle pose, the spheres grown by the group's apex spread
 and rotation), dropping nodes that miss the footprint's cone (elliptic, with a CONE_MARGIN margin;
-rectangular for an unknown gun type) or whose samples all face away. A level whose expansion would exceed max_floats / 40 pairs is expanded
-in halves. Exact test: every pose of a group meets every sample of the group's surviving leaves in one
-dense matrix product (4 P, 8) @ (8, leaves x LEAF_SIZE), which maps each sample's (point, 1, normal,
-n . s) to the gun-frame x, y, h (pre-scaled so the cone test is x^2 + y^2 <= h^2) and g = (apex - s) . n
-(rotation-invariant: facing iff g > 0, cos(eta) = g / |apex - s|); about a third of the candidates are
-hits, and one product per group was cheaper than a per-pose leaf test with a gather per (pose, leaf) pair
-(0.12 against 0.14 s on the seat). The pairs behind the gun, outside the cone or facing away are dropped and the rest get the law of
-`opl.deposition.rate_in_gun_frame` in the form q(x H / h, y H / h) H^2 g / h^3 (the double-beta footprint
-inlined): the law is invariant under rigid motion, so this equals the per-pose call (the tests compare
-with the public law to 1e-13 and with a per-pose loop to 1e-12). Batches hold about _BATCH_PAIRS pairs
-(cache-sized).
+rectangular for an unknown gun type) or whose samples all face away. A level whose expansion would
+exceed max_floats / 40 pairs is expanded in halves. Exact test: every pose of a group meets every sample
+of the group's surviving leaves in one dense matrix product (4 P, 8) @ (8, leaves x LEAF_SIZE), which
+maps each sample's (point, 1, normal, n . s) to the gun-frame x, y, h (pre-scaled so the cone test is
+x^2 + y^2 <= h^2) and g' = w (apex - s) . n, w the pose's weight (rotation-invariant: facing iff g' > 0);
+the rows come out component-major, x of every pose, then y, h, g', and padding samples never face. About
+a third of the candidates are hits, and one product per group was cheaper than a per-pose leaf test
+with a gather per (pose, leaf) pair. The pairs behind the gun, outside the cone or facing away are
+dropped and the rest get the law of `opl.deposition.rate_in_gun_frame` in the form
+q(x H / h, y H / h) H^2 g / h^3 straight from the scaled values (the double-beta footprint inlined, its
+two powers as one exp of logs): the law is invariant under rigid motion, so this equals the per-pose
+call (the tests compare with the public law to 1e-13 and with a per-pose loop to 1e-12). Each batch of
+about _BATCH_PAIRS pairs (cache-sized) adds its film per column, then per sample.
 
 Occlusion. A sample on a face whose plane has the whole occluding mesh on or behind it (a face on the
 convex hull) cannot be occluded: the open segment from a gun in front of the plane lies strictly in front
-of it. That removes every ray on flat and convex parts. For the other samples the segment apex -> sample,
-shortened by RAY_END_MARGIN_MM, is tested with Embree's occlusion query with a segment length (`embreex`,
-the Embree binding that `trimesh.ray.ray_pyembree` wraps). Measured with tools/bench_coating.py on a
-7600-triangle seat, 200 k segments, on a shared 2-core machine (several runs): Embree occlusion query
-2.9-6.0 M rays/s; trimesh `intersects_first` plus the hit distance from the hit triangle's plane
-1.3-2.5 M rays/s (it finds the nearest hit where a segment test needs any hit); PyBullet `rayTestBatch`
-0.22-0.32 M rays/s (numThreads=2 does not help, and a call takes at most 16383 rays);
-the three agree on all but 5e-6 of the segments (grazing ones). So Embree is the default and PyBullet the
-fallback without embreex. Visibility is cast at key poses at most `occlusion_step_mm` of tool motion apart (half
-the footprint's short semi-axis by default) within a painted run; a sample visible (hidden) from both key
-poses around a pose is taken as visible (hidden) from it, and where the two disagree (a shadow edge passes)
-the pose itself is cast (a key pose uses its own cast). Each (key pose, sample) is cast once: ring buffers
-of int32 rows (_CACHE_SLOTS key poses and blocks between key poses, fewer when max_floats is small) hold
-the key visibility and the per-(block, sample) verdict across batches, deduplicated without sorting; with
-no room a batch dedupes its own casts. The only approximation left is a shadow that crosses a sample and
-leaves again between two key poses; measured against a ray for every (pose, sample): identical film on
-the tests' plate scene, 1e-8 of the peak film on the bench's seat, with 30 % of the rays.
+of it. That removes every ray on flat and convex parts. For the other samples visibility is decided at
+key poses at most `occlusion_step_mm` of tool motion apart (half the footprint's short semi-axis by
+default) within a painted run: a sample visible (hidden) from both key poses around a pose is taken as
+visible (hidden) from it, and where the two disagree (a shadow edge passes) the pose itself is cast (a
+key pose uses its own verdict). The only approximation is a shadow that crosses a sample and leaves again
+between two key poses; measured against a ray for every (pose, sample): identical film on the tests'
+plate scene, 1e-8 of the peak film on the bench's seat.
 
-Speed (tools/bench_coating.py --repeat 5, CPU time, idle 2-core machine, one BLAS thread, against a loop
+A key pose's verdict on a leaf of samples comes from a certificate where one holds (`opl.visibility`:
+the occluder cut into terrain pieces, graphs over a plane; the segments to a leaf on a piece are clear of
+it if every face of the piece they may meet faces the gun and their part inside the piece's slab stays
+over its convex inner region; other pieces are passed by on one side of their slab or beside it, or
+crossed from one side to the other, which hides the leaf), else from rays. Per chunk of groups the
+engine certifies every (key pose, leaf) its groups may ask about (`certify`, vectorised), keeps a table
+of row states (a key pose's own certificate; a block's where both its key poses agree) and each pose's
+row in it; a batch gathers its (pose, leaf) states in one indexing, clears the hidden ones' columns of
+the dense cone mask (before the deposition law) and takes the uncertain ones sample by sample: key
+verdicts from the certificate or from one Embree occlusion query per (key pose, sample) per chunk, and
+a ray from the pose itself where the two keys disagree. Segments are cast with Embree's occlusion query
+with a segment length, shortened by RAY_END_MARGIN_MM (`embreex`, the binding that
+`trimesh.ray.ray_pyembree` wraps); measured with tools/bench_coating.py (200 k segments on the seat):
+Embree 2.9-6.0 M rays/s, trimesh `intersects_first` plus the hit distance 1.3-2.5 M rays/s, PyBullet
+`rayTestBatch` 0.22-0.32 M rays/s (16383 rays a call at most), agreeing on all but 5e-6 of the segments
+(grazing ones). So Embree is the default and PyBullet the fallback without embreex.
+
+Speed (tools/bench_coating.py --repeat 5, CPU time, 2-core machine, one BLAS thread, against a loop
 over the same quadrature poses that calls `deposition_rate` for every sample, plus an Embree ray per
-painted pair with occlusion): panel 25x without occlusion, 27x with (no rays: every face is on the hull);
-seat 17x without (0.12 s: 4.4 M candidates, 1.4 M painted), 9.0x with (0.27 s: 0.42 M rays at key
-poses, about 0.07 s of Embree, and the cache look-ups for the 1.4 M painted pairs that need a ray).
-Against a loop over the 250 Hz execution record's poses: 330x on the panel, 191x / 86x on the seat.
+painted pair with occlusion): panel 0.074 s without occlusion and with (no rays: every face is on the
+hull); seat 0.101 s without (4.2 M candidates, 1.5 M painted), 0.22 s with (37 k rays instead of 0.42 M:
+the certificates decide 87 % of what key poses are asked).
 """
 
 from __future__ import annotations
@@ -81,6 +90,7 @@ from .deposition import deposition_rate, rate_in_gun_frame
 from .errors import ConfigError, GeometryError
 from .gun import EllipticalBetaGun, GunModel, ParabolicGun
 from .surface_samples import SurfaceSamples
+from .visibility import HIDDEN, UNCERTAIN, VISIBLE, build_occluders, certify, leaves_on_pieces
 
 #: Sub-step motion bound, as a fraction of the footprint's short semi-axis (gun.half_length_mm). The
 #: parabolic footprint has a kink at its rim, where the one-point rule converges only as step^2: it gets
@@ -94,6 +104,11 @@ MAX_FLOATS = 20_000_000
 #: Samples per culling-tree leaf, and children per node.
 LEAF_SIZE = 16
 BRANCHING = 8
+#: A jump of more than this x the sample edge between consecutive samples on the Morton curve starts a
+#: new culling-tree leaf (no giant leaves spanning the jump).
+LEAF_JUMP = 4.0
+#: Margin (tan) of the fan of directions from a key pose within which leaves get visibility certificates.
+FAN_MARGIN = 0.12
 #: Consecutive poses walked down the culling tree together.
 GROUP_SIZE = 8
 #: Relative margin on the footprint's cone for culling (the rate is exactly zero beyond the cone).
@@ -106,8 +121,6 @@ HULL_TOLERANCE = 1e-9
 _FLOATS_PER_PAIR = 40
 #: Candidate pairs per deposition batch (arrays of this length stay in the CPU cache; measured best).
 _BATCH_PAIRS = 32768
-#: Key poses whose visibility is cached at once (rows of samples + 1 int32; fewer when max_floats is small).
-_CACHE_SLOTS = 48
 
 OCCLUSION_BACKENDS = ("auto", "embree", "trimesh", "pybullet")
 
@@ -526,20 +539,36 @@ class _SampleTree:
 
     def __init__(self, samples: SurfaceSamples, leaf_size: int, branching: int):
         n = samples.count
-        order = np.argsort(_morton_keys(samples.points_mm, samples.normals), kind="stable")
-        n_leaves = -(-n // leaf_size)
-        pad = n_leaves * leaf_size - n
-        idx = np.concatenate([order, np.full(pad, order[-1])])
-        self.sample_id = np.concatenate([order, np.full(pad, n)]).reshape(n_leaves, leaf_size)
+        keys = _morton_keys(samples.points_mm, samples.normals)
+        order = np.argsort(keys, kind="stable")
+        # runs of the curve without jumps (a new normal class, or LEAF_JUMP x the sample edge between
+        # consecutive samples); each run fills whole leaves, padding repeats its last sample
+        p = samples.points_mm[order]
+        step = np.sqrt(((p[1:] - p[:-1]) ** 2).sum(axis=1))
+        cut = (step > LEAF_JUMP * samples.max_edge_mm) | ((keys[order][1:] >> np.uint64(60)) != (keys[order][:-1] >> np.uint64(60)))
+        start = np.r_[0, np.flatnonzero(cut) + 1]
+        length = np.diff(np.r_[start, n])
+        per_run = -(-length // leaf_size)
+        n_leaves = int(per_run.sum())
+        rank = np.arange(n) - np.repeat(start, length)
+        slot = (np.repeat(np.cumsum(per_run) - per_run, length)) * leaf_size + rank
+        idx = np.repeat(order[start + length - 1], per_run * leaf_size)  # padding: the run's last sample
+        ids = np.full(n_leaves * leaf_size, n)
+        idx[slot] = order
+        ids[slot] = order
+        self.sample_id = ids.reshape(n_leaves, leaf_size)
         self.points = np.ascontiguousarray(samples.points_mm[idx].reshape(n_leaves, leaf_size, 3).transpose(0, 2, 1))
         self.normals = np.ascontiguousarray(samples.normals[idx].reshape(n_leaves, leaf_size, 3).transpose(0, 2, 1))
         # per leaf sample, the operand of the exact test's one matrix product (_Engine.pose_rows): the point,
         # 1, the normal and n . s (facing and cos(eta) need only (apex - s) . n, which is rotation-invariant)
         n_dot_p = np.einsum("lkj,lkj->lj", self.normals, self.points)
-        self.operand = np.ascontiguousarray(np.concatenate(
-            [self.points, np.ones((n_leaves, 1, leaf_size)), self.normals, n_dot_p[:, None, :]], axis=1))
-        # the same, one column per leaf sample (8, leaves x L), and the sample ids in that order
-        self.operand_t = np.ascontiguousarray(self.operand.transpose(1, 0, 2).reshape(8, -1))
+        operand = np.concatenate(
+            [self.points, np.ones((n_leaves, 1, leaf_size)), self.normals, n_dot_p[:, None, :]], axis=1)
+        pad = self.sample_id == n  # padding: zero normal and n . s = 1, so g = -1 (never facing)
+        operand[:, 4:7][np.broadcast_to(pad[:, None, :], (n_leaves, 3, leaf_size))] = 0.0
+        operand[:, 7][pad] = 1.0
+        # one column per leaf sample (8, leaves x L), and the sample ids in that order
+        self.operand_t = np.ascontiguousarray(operand.transpose(1, 0, 2).reshape(8, -1))
         self.sample_flat = self.sample_id.reshape(-1)
         self.leaf_size = leaf_size
         self.branching = branching
@@ -761,19 +790,12 @@ def _cone_tans(gun: GunModel) -> tuple[float, float, bool]:
     return gun.half_width_mm * scale, gun.half_length_mm * scale, elliptic
 
 
-def _claim(state: np.ndarray, where: np.ndarray, position: np.ndarray) -> np.ndarray:
-    """Deduplicate without sorting: tag the (repeated) entries `where` of the flat table `state` with
-    distinct negative numbers; the positions whose tag survived are one per distinct entry (in order)."""
-    tag = -1 - np.arange(len(where), dtype=np.int32)
-    state[where] = tag
-    return position[state[where] == tag]
-
-
 class _Engine:
     """One run of the film integral; see the module docstring. Arrays are component-major where the hot
     loops use them: apex (3, m), frame entries (9, m) with f[3 i + j] = frames[:, i, j]."""
 
-    def __init__(self, gun, samples, quad, occluder, unoccludable, occlusion_stride, max_floats, split_poses=None):
+    def __init__(self, gun, samples, quad, occluder, unoccludable, occlusion_stride, max_floats, split_poses=None,
+                 pieces=None, sample_face=None):
         self.gun = gun
         self.samples = samples
         self.quad = quad
@@ -794,7 +816,8 @@ class _Engine:
         self.row_scale = (np.array([self.tb, self.ta, self.ta * self.tb]) if self.elliptic
                           else np.array([1.0 / self.ta, 1.0 / self.tb, 1.0]))
         rows[:, :3] *= self.row_scale[None, :, None]
-        self.pose_rows = rows
+        rows[:, 3] *= quad.weights_s[:, None]  # g' = w g: the rate comes out times the pose's weight
+        self.pose_rows = np.ascontiguousarray(rows.transpose(1, 0, 2))  # (4, m, 8): x, y, h, g' rows
         self.beta = isinstance(gun, EllipticalBetaGun)
         self.occluder = occluder
         needs = np.zeros(samples.count + 1, dtype=bool)  # per sample (+ dummy): needs ray casts
@@ -803,6 +826,7 @@ class _Engine:
         self.needs_ray = needs
         self.max_pairs = max(self.tree.leaf_size * 4, int(max_floats) // _FLOATS_PER_PAIR)
         self.batch_pairs = min(self.max_pairs, _BATCH_PAIRS)
+        self._slot = np.arange(self.tree.leaf_size)
         self.film = np.zeros(samples.count + 1)
         self.rays = 0
         # occlusion key poses: every `stride` poses within a run, and each run's last pose
@@ -817,19 +841,23 @@ class _Engine:
         run_last = np.minimum.accumulate(np.where(last, np.arange(m), m)[::-1])[::-1]
         self.key0 = run_start + ((np.arange(m) - run_start) // occlusion_stride) * occlusion_stride
         self.key1 = np.minimum(self.key0 + occlusion_stride, run_last)
-        # key-pose visibility cache: a ring of int32 rows, one per key pose in use (0 unknown, 1 visible,
-        # 2 hidden), indexed by the key's ordinal mod the slot count; batches walk the poses in order
         keys = np.unique(np.concatenate([self.key0, self.key1]))
-        self.kid0 = np.searchsorted(keys, self.key0)
-        self.kid1 = np.searchsorted(keys, self.key1)
-        n1 = samples.count + 1
-        slots = min(_CACHE_SLOTS, int(max_floats) // (4 * n1)) if occluder is not None and occlusion_stride > 1 else 0
-        self.cache = np.zeros((slots, n1), dtype=np.int32) if slots >= 2 else None
-        self.cache_owner = np.full(max(slots, 0), -1, dtype=np.int64)
-        # and per block of poses between two key poses (ordinal of its first key): 0 unknown, 1 visible from
-        # both keys, 2 hidden from both, 3 they differ
-        self.block = np.zeros((slots, n1), dtype=np.int32) if slots >= 2 else None
-        self.block_owner = np.full(max(slots, 0), -1, dtype=np.int64)
+        self.keys = keys
+        key_ordinal = np.zeros(m, dtype=np.int64)
+        key_ordinal[keys] = np.arange(len(keys))
+        self.ord0, self.ord1 = key_ordinal[self.key0], key_ordinal[self.key1]
+        pose = np.arange(m)
+        self.at0 = pose == self.key0  # the pose is its block's first key pose
+        self.at1 = (pose == self.key1) & ~self.at0  # ... its second (a run's last pose)
+        # per chunk of groups (`_prepare_occlusion`): certificates and ray verdicts per key ordinal
+        self.pieces = pieces if occluder is not None else None
+        self.occ_base = 0
+        self.cert = self.rows_table = self.row_index = self.ray_state = None
+        if self.pieces is not None:
+            lv = self.tree.levels[-1]
+            self.leaves = leaves_on_pieces(self.pieces, lv.center.T, lv.radius, lv.normal.T, lv.cos_spread,
+                                           sample_face, self.tree.sample_id, samples.points_mm)
+        self.leaf_needs = needs[self.tree.sample_id].any(axis=1)
         # culling groups: GROUP_SIZE consecutive poses of one run, walked together down the tree
         self.group_size = GROUP_SIZE
         starts = np.flatnonzero(first | ((np.arange(m) - run_start) % GROUP_SIZE == 0))
@@ -936,10 +964,11 @@ class _Engine:
     def _deposit_group(self, group: int, leaves: np.ndarray) -> None:
         """Add the film of every pose of a group at the samples of its leaves, in slices of about
         batch_pairs (pose, leaf) pairs: one matrix product (4 P, 8) @ (8, leaves x L) gives every pair's
-        gun-frame x, y, h and g = (apex - s) . n; the exact cull, then the deposition law on the
-        surviving (pose, sample) pairs, each in its own gun frame (apex 0, identity frame)."""
+        gun-frame x, y, h (scaled, `row_scale`) and g' = w (apex - s) . n (w the pose's weight); the exact
+        cull, then the deposition law on the surviving (pose, sample) pairs, each in its own gun frame
+        (apex 0, identity frame)."""
         a, b = int(self.group_start[group]), int(self.group_stop[group])
-        rows = self.pose_rows[a:b].reshape(-1, 8)
+        rows = self.pose_rows[:, a:b].reshape(-1, 8)  # (4 P, 8): the x rows of the P poses, then y, h, g'
         step = max(1, self.batch_pairs // (b - a))
         for i in range(0, len(leaves), step):
             self._deposit(a, b - a, rows, leaves[i:i + step])
@@ -947,71 +976,68 @@ class _Engine:
     def _deposit(self, first_pose: int, poses: int, rows: np.ndarray, leaves: np.ndarray) -> None:
         tree = self.tree
         L = tree.leaf_size
-        cols = (leaves[:, None] * L + np.arange(L)).ravel()
+        cols = (leaves[:, None] * L + self._slot).ravel()
         width = len(cols)
-        res = rows @ tree.operand_t[:, cols]  # (4 P, width): per pose, rows x, y, h, g
-        flat = res.reshape(-1)
-        res = res.reshape(poses, 4, width)
-        x, y, h, g = res[:, 0], res[:, 1], res[:, 2], res[:, 3]  # x, y, h scaled (row_scale)
-        sx, sy, sh = self.row_scale
+        res = rows @ tree.operand_t[:, cols]  # (4 P, width): x, y, h (scaled, row_scale) and g' blocks
+        x, y, h, g = res[:poses], res[poses:2 * poses], res[2 * poses:3 * poses], res[3 * poses:]
         if self.elliptic:
             r2 = x * x
-            r2 += y * y
-            cone = r2 <= h * h
+            t = y * y
+            r2 += t
+            np.multiply(h, h, out=t)
+            cone = r2 <= t
         else:
             cone = (np.abs(x) <= h) & (np.abs(y) <= h)
-        cone &= h > 1e-9 * sh
+        cone &= h > 1e-9 * self.row_scale[2]
         cone &= g > 0
-        hit = np.flatnonzero(cone.ravel())
+        differ = self._occlude(first_pose, leaves, cols, cone) if self.occluder is not None else None
+        hit = np.flatnonzero(cone)
         if len(hit) == 0:
             return
-        row = hit // width
-        col = hit - row * width
-        pose_k = first_pose + row
-        sid = tree.sample_flat[cols[col]]
-        at = row * (4 * width) + col
-        rate = self._rate(flat[at] / sx, flat[at + width] / sy, flat[at + 2 * width] / sh, flat[at + 3 * width])
-        if self.occluder is not None:
-            ray = np.flatnonzero(self.needs_ray[sid] & (rate > 0))
-            if len(ray):
-                visible = self._visible(pose_k[ray], sid[ray])
-                rate[ray[~visible]] = 0.0
-        rate *= self.quad.weights_s[pose_k]
-        self.film += np.bincount(sid, weights=rate, minlength=len(self.film))
+        rate = self._rate_scaled(x.reshape(-1)[hit], y.reshape(-1)[hit], h.reshape(-1)[hit], g.reshape(-1)[hit])
+        if differ is not None:
+            self._cast_differ(differ, hit, width, first_pose, cols, rate)
+        col = hit % width
+        self.film[tree.sample_flat[cols]] += np.bincount(col, weights=rate, minlength=width)
 
     def _rate(self, x, y, h, g):
         """`rate_in_gun_frame` for points in front of the gun (h > 0) and facing it (g = (apex - s) . n
         > 0): q(x H / h, y H / h) (H / h)^2 cos(eta) / cos(theta) = q (H / h)^2 g / h (mm/s)."""
+        return self._rate_scaled(x, y, h, g, (1.0, 1.0, 1.0))
+
+    def _rate_scaled(self, x, y, h, g, scale=None):
+        """`_rate` from the scaled gun-frame coordinates of the dense product (x / h = kx x' / h', y / h = ky
+        y' / h', 1 / h = kh / h', scale = (kx, ky, kh), default the engine's) and g' (g times the pose's
+        weight: the result is too). The double-beta footprint inlined (EllipticalBetaGun.rate_plane) as
+        qu exp((b1 - b2) ln s + (b2 - 1) ln(s - (Y / b)^2)), s = 1 - (X / a)^2, where both logs exist."""
         gun = self.gun
+        kx, ky, kh = (self.ta, self.tb, self.row_scale[2]) if scale is None else scale
         inv_h = 1.0 / h
-        if self.beta:  # the double-beta footprint, inlined (EllipticalBetaGun.rate_plane)
+        if self.beta:
             u = x * inv_h
-            u *= gun.standoff_mm / gun.a_mm
-            s = u * u
-            np.subtract(1.0, s, out=s)
+            u *= kx * gun.standoff_mm / gun.a_mm
+            u *= u
+            s = np.subtract(1.0, u, out=u)  # 1 - (X / a)^2
             v = y * inv_h
-            v *= gun.standoff_mm / gun.b_mm
+            v *= ky * gun.standoff_mm / gun.b_mm
             v *= v
-            inside = s > 0
-            out = ~inside
-            if out.any():
-                s[out] = 1.0
-                v[out] = 2.0
-            v /= s
-            np.subtract(1.0, v, out=v)  # t = 1 - y^2 / (b^2 s)
-            inside &= v > 0
-            outside = None if inside.all() else ~inside
-            if outside is not None:
-                v[outside] = 1.0
-            q = s ** (gun.b1 - 1.0)
-            q *= v ** (gun.b2 - 1.0)
-            q *= gun.qu_mm_s * gun.standoff_mm**2
-            if outside is not None:
-                q[outside] = 0.0
+            np.subtract(s, v, out=v)  # s t = s - (Y / b)^2
+            inside = v > 0
+            if not inside.all():
+                s[~inside] = 1.0
+                v[~inside] = 1.0
+            np.log(s, out=s)
+            np.log(v, out=v)
+            s *= gun.b1 - gun.b2
+            v *= gun.b2 - 1.0
+            s += v
+            q = np.exp(s, out=s)
+            q *= gun.qu_mm_s * gun.standoff_mm**2 * kh**3
+            if not inside.all():
+                q[~inside] = 0.0
         else:
-            scale = gun.standoff_mm * inv_h
-            q = gun.rate_plane(x * scale, y * scale)
-            q *= gun.standoff_mm**2
+            q = gun.rate_plane(x * (inv_h * kx * gun.standoff_mm), y * (inv_h * ky * gun.standoff_mm))
+            q *= gun.standoff_mm**2 * kh**3
         q *= inv_h
         q *= inv_h
         q *= g
@@ -1021,83 +1047,128 @@ class _Engine:
     # ---- occlusion ---------------------------------------------------------------------------------
 
     def _cast(self, pose: np.ndarray, sid: np.ndarray) -> np.ndarray:
+        """(q,) bool: sample sid visible from pose, by a ray each."""
         self.rays += len(pose)
         return ~self.occluder.blocked(self.quad.apex_mm[pose], self.samples.points_mm[sid])
 
-    def _visible(self, pose: np.ndarray, sid: np.ndarray) -> np.ndarray:
-        """Visibility of (pose, sample) pairs from the key poses around each pose (module docstring)."""
-        if self.stride == 1:
-            return self._cast(pose, sid)
-        k0, k1 = self.key0[pose], self.key1[pose]
-        ob = self.kid0[pose]
-        lo = int(ob.min())
-        if self.block is None or int(ob.max()) - lo + 1 > len(self.block):
-            v0, v1 = self._key_visible(pose, sid)
-            at_key1 = pose == k1
-            v0[at_key1] = v1[at_key1]
-            differ = np.flatnonzero((v0 != v1) & (pose != k0))  # a shadow edge passes: cast the pose itself
-            if len(differ):
-                v0[differ] = self._cast(pose[differ], sid[differ])
-            return v0
-        # one look-up per pair in the block states; the key poses are asked once per (block, sample)
-        flat, state = self._slots(self.block, self.block_owner, ob, sid)
-        v = state[flat]
-        unknown = np.flatnonzero(v == 0)
-        if len(unknown):
-            first = _claim(state, flat[unknown], unknown)
-            v0, v1 = self._key_visible(pose[first], sid[first])
-            state[flat[first]] = np.where(v0, np.where(v1, 1, 3), np.where(v1, 3, 2))
-            v = state[flat]
-        out = v == 1
-        differ = np.flatnonzero(v == 3)  # a shadow edge passes
-        if len(differ):
-            p, sd = pose[differ], sid[differ]
-            at_key = (p == k0[differ]) | (p == k1[differ])
-            vals = np.zeros(len(differ), dtype=bool)
-            if at_key.any():  # a key pose itself: its own (cached) visibility
-                kk = np.flatnonzero(at_key)
-                v0, v1 = self._key_visible(p[kk], sd[kk])
-                vals[kk] = np.where(p[kk] == k0[differ][kk], v0, v1)
-            cast = np.flatnonzero(~at_key)
-            if len(cast):
-                vals[cast] = self._cast(p[cast], sd[cast])
-            out[differ] = vals
+    def _occlude(self, first_pose: int, leaves: np.ndarray, cols: np.ndarray, cone: np.ndarray):
+        """Apply occlusion to the dense (poses, columns) mask `cone` of one batch, in place (module
+        docstring): each (pose, leaf) takes the chunk's row state (a key pose its own certificate, another
+        pose its block's: both key poses certify it visible, or hidden); uncertain ones go sample by
+        sample, with the key poses' verdicts (certificate or ray). Returns the flat indices (sorted) of the
+        pairs where the two key poses disagree, for `_cast_differ`, or None."""
+        poses, width = cone.shape
+        L = self.tree.leaf_size
+        state = self.rows_table[self.row_index[first_pose:first_pose + poses][:, None], leaves[None, :]]
+        cone3 = cone.reshape(poses, len(leaves), L)
+        flat = state.reshape(-1)
+        hidden = np.flatnonzero(flat == HIDDEN)
+        if len(hidden):
+            cone3.reshape(-1, L)[hidden] = False
+        unsure = np.flatnonzero(flat == UNCERTAIN)
+        if len(unsure) == 0:
+            return None
+        sub = np.flatnonzero((cone3.reshape(-1, L)[unsure] & self.needs_ray[self.tree.sample_id[leaves[unsure % len(leaves)]]]).reshape(-1))
+        if len(sub) == 0:
+            return None
+        entry = unsure[sub // L]
+        row = entry // len(leaves)
+        lc = entry - row * len(leaves)
+        col = lc * L + sub % L
+        pose = first_pose + row
+        sid = self.tree.sample_flat[cols[col]]
+        leaf = leaves[lc]
+        at0, at1 = self.at0[pose], self.at1[pose]
+        ask0, ask1 = np.flatnonzero(~at1), np.flatnonzero(~at0)
+        base = self.occ_base
+        seen = self._key_states(np.concatenate([self.ord0[pose[ask0]], self.ord1[pose[ask1]]]) - base,
+                                np.concatenate([sid[ask0], sid[ask1]]), np.concatenate([leaf[ask0], leaf[ask1]]))
+        v0 = np.ones(len(row), dtype=bool)
+        v1 = np.ones(len(row), dtype=bool)
+        v0[ask0] = seen[:len(ask0)] == VISIBLE
+        v1[ask1] = seen[len(ask0):] == VISIBLE
+        keep = np.where(at0, v0, np.where(at1, v1, v0 | v1))
+        drop = np.flatnonzero(~keep)
+        cone[row[drop], col[drop]] = False
+        split = np.flatnonzero(~at0 & ~at1 & (v0 != v1))  # a shadow edge passes: the pose's own ray
+        return (row[split] * width + col[split]) if len(split) else None
+
+    def _key_states(self, ordinal: np.ndarray, sid: np.ndarray, leaf: np.ndarray) -> np.ndarray:
+        """VISIBLE or HIDDEN (int8) of samples sid (in leaves `leaf`) from the key poses of chunk
+        ordinals `ordinal`: the (key pose, leaf) certificate where there is one, else the ray verdict,
+        each (key pose, sample) cast once per chunk (one ray batch per call)."""
+        out = self.cert[ordinal, leaf]
+        ask = np.flatnonzero(out == UNCERTAIN)
+        if len(ask):
+            o, sd = ordinal[ask], sid[ask]
+            state = self.ray_state[o, sd]
+            unknown = np.flatnonzero(state == 0)
+            if len(unknown):
+                n1 = self.ray_state.shape[1]
+                codes, inverse = np.unique(o[unknown] * n1 + sd[unknown], return_inverse=True)
+                v = np.where(self._cast(self.keys[codes // n1 + self.occ_base], codes % n1), VISIBLE, HIDDEN)
+                self.ray_state.reshape(-1)[codes] = v
+                state[unknown] = v[inverse]
+            out[ask] = state
         return out
 
-    @staticmethod
-    def _slots(table: np.ndarray, owner: np.ndarray, ordinal: np.ndarray, sid: np.ndarray):
-        """Flat indices into the ring `table` (slots, n + 1) of (ordinal, sample) pairs, after clearing the
-        slots that the ordinals in this batch take over; and the flat table."""
-        slots, n1 = table.shape
-        for o in range(int(ordinal.min()), int(ordinal.max()) + 1):
-            if owner[o % slots] != o:
-                table[o % slots] = 0
-                owner[o % slots] = o
-        return (ordinal % slots) * n1 + sid, table.reshape(-1)
+    def _cast_differ(self, differ: np.ndarray, hit: np.ndarray, width: int, first_pose: int, cols, rate) -> None:
+        """Zero the rate of the hits (flat indices `hit` into the batch's (poses, width), sorted) at the
+        pairs `differ` (flat, sorted; a subset of hit) that are blocked from their own pose."""
+        at = np.searchsorted(hit, differ)
+        pose = first_pose + differ // width
+        sid = self.tree.sample_flat[cols[differ % width]]
+        rate[at[~self._cast(pose, sid)]] = 0.0
 
-    def _key_visible(self, pose: np.ndarray, sid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Visibility of the samples from the key poses before and after each pose, each (key pose,
-        sample) cast once while its key pose is in the cache."""
-        q = len(pose)
-        o0, o1 = self.kid0[pose], self.kid1[pose]
-        lo, hi = int(o0.min()), int(o1.max())
-        cache = self.cache
-        if cache is None or hi - lo + 1 > len(cache):  # no room: dedupe this batch alone
-            n1 = np.int64(self.samples.count + 1)
-            codes, inverse = np.unique(np.concatenate([self.key0[pose] * n1 + sid, self.key1[pose] * n1 + sid]),
-                                       return_inverse=True)
-            key_vis = self._cast(codes // n1, codes % n1)
-            return key_vis[inverse[:q]], key_vis[inverse[q:]]
-        flat, state = self._slots(cache, self.cache_owner, np.concatenate([o0, o1]), np.concatenate([sid, sid]))
-        v = state[flat]
-        unknown = np.flatnonzero(v == 0)
-        if len(unknown):
-            first = _claim(state, flat[unknown], unknown)
-            row = np.where(first < q, first, first - q)
-            key_pose = np.where(first < q, self.key0[pose[row]], self.key1[pose[row]])
-            state[flat[first]] = np.where(self._cast(key_pose, sid[row]), 1, 2)
-            v = state[flat]
-        return v[:q] == 1, v[q:] == 1
+    def _prepare_occlusion(self, pairs: list) -> None:
+        """Per chunk of groups: certificates (opl.visibility) for every (key pose, leaf) its groups may ask
+        of their key poses, the row-state table (per key ordinal its certificates, then per block the
+        state its two key poses agree on), each pose's row in it, and the ray verdicts (0 unknown), kept
+        across chunks for the key poses they share."""
+        group = np.array([g for g, _ in pairs], dtype=np.int64)
+        lo = self.ord0[self.group_start[group]]
+        hi = self.ord1[self.group_stop[group] - 1]
+        base, top = int(lo.min()), int(hi.max())
+        count = top - base + 1
+        n_leaves = len(self.leaf_needs)
+        cert = np.full((count, n_leaves), UNCERTAIN, dtype=np.int8)
+        if self.pieces is not None:
+            mark = np.zeros((count, n_leaves), dtype=bool)
+            for (_, leaves), a, b in zip(pairs, lo.tolist(), hi.tolist()):
+                mark[a - base:b - base + 1, leaves[self.leaf_needs[leaves]]] = True
+            row, leaf = np.nonzero(mark)
+            if len(row):
+                rows, at = np.unique(row, return_inverse=True)
+                pose = self.keys[rows + base]
+                cert[row, leaf] = certify(self.pieces, self.leaves, self.quad.apex_mm[pose],
+                                          self.quad.frames[pose], self._fan_caps(pose), at, leaf)
+        blocks = np.where(cert[:-1] == cert[1:], cert[:-1], UNCERTAIN)
+        self.rows_table = np.vstack([cert, blocks, cert[-1:]])
+        p0, p1 = int(self.group_start[group.min()]), int(self.group_stop[group.max()])
+        o0, o1 = self.ord0[p0:p1] - base, self.ord1[p0:p1] - base
+        index = np.full(self.quad.count, -1, dtype=np.int64)
+        index[p0:p1] = np.where(self.at0[p0:p1], o0, np.where(self.at1[p0:p1], o1, count + o0))
+        self.row_index = index
+        rays = np.zeros((count, self.samples.count + 1), dtype=np.int8)
+        old = self.ray_state
+        if old is not None:  # key poses shared with the previous chunk keep their verdicts
+            a, b = max(base, self.occ_base), min(top, self.occ_base + len(old) - 1)
+            if a <= b:
+                rays[a - base:b - base + 1] = old[a - self.occ_base:b - self.occ_base + 1]
+        self.cert, self.ray_state, self.occ_base = cert, rays, base
+
+    def _fan_caps(self, key_pose: np.ndarray) -> np.ndarray:
+        """(k, 2) |x / h|, |y / h| bounds of the fan certified for each key pose: the footprint's
+        half-angles plus the apex motion to the neighbouring key poses over the standoff, plus FAN_MARGIN
+        (a leaf outside only gets rays)."""
+        prev = np.maximum(key_pose - self.stride, 0)
+        nxt = np.minimum(key_pose + self.stride, self.quad.count - 1)
+        frames = self.quad.frames[key_pose]
+        apex = self.quad.apex_mm[key_pose]
+        shift = np.maximum(np.abs(np.einsum("ki,kij->kj", self.quad.apex_mm[prev] - apex, frames)),
+                           np.abs(np.einsum("ki,kij->kj", self.quad.apex_mm[nxt] - apex, frames)))
+        grow = shift[:, :2] / self.gun.standoff_mm + FAN_MARGIN
+        return np.column_stack([self.ta + grow[:, 0], self.tb + grow[:, 1]])
 
     def run(self, progress: Progress | None, group_chunk: int, cuts: np.ndarray | None = None) -> list[np.ndarray]:
         """Deposit every group of poses in order; returns the film after each group count in `cuts`."""
@@ -1109,7 +1180,10 @@ class _Engine:
             snaps[0] = self.film[:-1].copy()
         for a, b in zip(bounds[:-1], bounds[1:]):
             groups = np.arange(a, b)
-            for group, leaves in self._leaf_pairs(groups):
+            pairs = self._leaf_pairs(groups)
+            if self.occluder is not None and pairs:
+                self._prepare_occlusion(pairs)
+            for group, leaves in pairs:
                 if len(leaves):
                     self._deposit_group(group, leaves)
             if b in cuts:
@@ -1117,6 +1191,15 @@ class _Engine:
             if progress is not None:
                 progress(float(self.group_stop[groups[-1]]) / self.quad.count)
         return [snaps[int(c)] for c in cuts]
+
+
+def _occluder_faces(samples: SurfaceSamples, vertices_mm: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(n,) the occluder face each sample lies on: its source face where the occluder's first faces are
+    the samples' source mesh (the same triangles), else -1 (no sample is known to lie on the occluder)."""
+    src = samples.source_vertices_mm[samples.source_faces]
+    if len(faces) >= len(src) and np.array_equal(np.asarray(vertices_mm, dtype=float)[faces[:len(src)]], src):
+        return samples.source_face
+    return np.full(samples.count, -1, dtype=np.int64)
 
 
 def simulate_coating(
@@ -1162,6 +1245,7 @@ def simulate_coating(
 
     occluder = None
     unoccludable = None
+    pieces = sample_face = None
     if occlusion is not None and quad.count:
         if occluder_mesh is None:
             verts, faces = samples.source_vertices_mm, samples.source_faces
@@ -1174,13 +1258,15 @@ def simulate_coating(
         unoccludable = unoccludable_faces(samples.source_vertices_mm, samples.source_faces, verts)
         if not unoccludable[samples.source_face].all():
             occluder = make_occluder(verts, faces, occlusion)
+            pieces = build_occluders(verts, faces)
+            sample_face = _occluder_faces(samples, verts, faces)
     done_poses = None
     if snapshot_times_s is not None:
         times = np.asarray(snapshot_times_s, dtype=float).reshape(-1)
         if not np.isfinite(times).all():
             raise ConfigError("snapshot_times_s must be finite")
         done_poses = np.searchsorted(quad.times_s, times, side="right")
-    engine = _Engine(gun, samples, quad, occluder, unoccludable, stride, max_floats, done_poses)
+    engine = _Engine(gun, samples, quad, occluder, unoccludable, stride, max_floats, done_poses, pieces, sample_face)
     top = len(engine.tree.levels[0].radius)
     group_chunk = max(1, min(1024, engine.max_pairs // (engine.tree.leaf_size * top * BRANCHING)))
     cuts = None if done_poses is None else np.searchsorted(engine.group_stop, done_poses, side="right")

@@ -342,7 +342,7 @@ def test_a_separate_occluder_mesh_blocks_paint_on_the_part():
     assert open_air.rays_cast == 0 and (open_air.thickness_mm > 0).all()
     fixture = trimesh.creation.box(bounds=[[-200, -200, 99], [200, 200, 101]])  # a shield over the part
     shielded = simulate_coating(BETA, samples, record, occluder_mesh=fixture)
-    assert shielded.rays_cast > 0 and (shielded.thickness_mm == 0).all()
+    assert (shielded.thickness_mm == 0).all()  # certified hidden (opl.visibility): the shield's top crosses every segment
     assert shielded.transfer_efficiency == 0.0
 
 
