@@ -108,7 +108,7 @@ BRANCHING = 8
 #: new culling-tree leaf (no giant leaves spanning the jump).
 LEAF_JUMP = 4.0
 #: Margin (tan) of the fan of directions from a key pose within which leaves get visibility certificates.
-FAN_MARGIN = 0.12
+FAN_MARGIN = 0.2
 #: Consecutive poses walked down the culling tree together.
 GROUP_SIZE = 8
 #: Relative margin on the footprint's cone for culling (the rate is exactly zero beyond the cone).
@@ -532,10 +532,10 @@ def _normal_cone(total: np.ndarray, min_cos, members: int) -> tuple[np.ndarray, 
 
 
 class _SampleTree:
-    """Samples in Morton order, padded to whole leaves of `leaf_size` (padding repeats the last sample and
-    maps to the dummy id n); levels from the top (at most `branching` nodes) down to the leaves. Children of
-    node i at one level are nodes i*B .. i*B+B-1 at the next. Leaf samples: points (leaves, 3, L) and
-    normals (leaves, 3, L), moved into gun frames with batched matrix products F^T (3, 3) @ (3, L)."""
+    """Samples in Morton order, in runs padded to whole leaves of `leaf_size` (padding repeats the run's
+    last sample and maps to the dummy id n); levels from the top (at most `branching` nodes) down to the
+    leaves. Children of node i at one level are nodes i*B .. i*B+B-1 at the next. operand_t (8, leaves x
+    L): the exact test's operand per leaf sample; sample_id (leaves, L) and sample_flat their ids."""
 
     def __init__(self, samples: SurfaceSamples, leaf_size: int, branching: int):
         n = samples.count
@@ -557,36 +557,41 @@ class _SampleTree:
         idx[slot] = order
         ids[slot] = order
         self.sample_id = ids.reshape(n_leaves, leaf_size)
-        self.points = np.ascontiguousarray(samples.points_mm[idx].reshape(n_leaves, leaf_size, 3).transpose(0, 2, 1))
-        self.normals = np.ascontiguousarray(samples.normals[idx].reshape(n_leaves, leaf_size, 3).transpose(0, 2, 1))
-        # per leaf sample, the operand of the exact test's one matrix product (_Engine.pose_rows): the point,
-        # 1, the normal and n . s (facing and cos(eta) need only (apex - s) . n, which is rotation-invariant)
-        n_dot_p = np.einsum("lkj,lkj->lj", self.normals, self.points)
-        operand = np.concatenate(
-            [self.points, np.ones((n_leaves, 1, leaf_size)), self.normals, n_dot_p[:, None, :]], axis=1)
-        pad = self.sample_id == n  # padding: zero normal and n . s = 1, so g = -1 (never facing)
-        operand[:, 4:7][np.broadcast_to(pad[:, None, :], (n_leaves, 3, leaf_size))] = 0.0
-        operand[:, 7][pad] = 1.0
-        # one column per leaf sample (8, leaves x L), and the sample ids in that order
-        self.operand_t = np.ascontiguousarray(operand.transpose(1, 0, 2).reshape(8, -1))
-        self.sample_flat = self.sample_id.reshape(-1)
+        self.sample_flat = ids
+        # per leaf sample, the operand of the exact test's one matrix product (_Engine.pose_rows), one column
+        # per leaf sample (8, leaves x L): the point, 1, the normal and n . s (facing needs only
+        # (apex - s) . n, which is rotation-invariant); padding gets a zero normal and n . s = 1, so g < 0
+        pts = samples.points_mm[idx].T  # (3, leaves x L)
+        nrm = samples.normals[idx].T
+        operand = np.empty((8, n_leaves * leaf_size))
+        operand[:3] = pts
+        operand[3] = 1.0
+        operand[4:7] = nrm
+        operand[7] = (nrm * pts).sum(axis=0)
+        pad = ids == n
+        operand[4:7, pad] = 0.0
+        operand[7, pad] = 1.0
+        self.operand_t = operand
         self.leaf_size = leaf_size
         self.branching = branching
-        levels = [self._leaf_bounds(samples.points_mm[idx].reshape(n_leaves, leaf_size, 3),
-                                    samples.normals[idx].reshape(n_leaves, leaf_size, 3))]
+        levels = [self._leaf_bounds(pts.reshape(3, n_leaves, leaf_size), nrm.reshape(3, n_leaves, leaf_size))]
         while len(levels[-1].radius) > branching:
             levels.append(self._parent_bounds(levels[-1], branching))
         self.levels = levels[::-1]
 
     @staticmethod
     def _leaf_bounds(pts: np.ndarray, nrm: np.ndarray) -> _Level:
-        """Exact bounds of each leaf's samples, pts and nrm (leaves, L, 3)."""
-        center = 0.5 * (pts.min(axis=1) + pts.max(axis=1))
-        radius = np.sqrt(((pts - center[:, None, :]) ** 2).sum(axis=2).max(axis=1))
-        total = nrm.sum(axis=1)
-        cos_spread, mean = _normal_cone(total, lambda m: np.einsum("lkj,lj->lk", nrm, m).min(axis=1),
-                                             pts.shape[1])
-        return _Level.of(center, radius, mean, cos_spread, total)
+        """Exact bounds of each leaf's samples, pts and nrm (3, leaves, L) component-major."""
+        center = 0.5 * (pts.min(axis=2) + pts.max(axis=2))  # (3, leaves)
+        d = pts - center[:, :, None]
+        radius = np.sqrt((d[0] ** 2 + d[1] ** 2 + d[2] ** 2).max(axis=1))
+        total = nrm.sum(axis=2).T  # (leaves, 3)
+
+        def min_cos(m):
+            return (nrm[0] * m[:, 0, None] + nrm[1] * m[:, 1, None] + nrm[2] * m[:, 2, None]).min(axis=1)
+
+        cos_spread, mean = _normal_cone(total, min_cos, pts.shape[2])
+        return _Level.of(center.T, radius, mean, cos_spread, total)
 
     @staticmethod
     def _parent_bounds(child: _Level, branching: int) -> _Level:
@@ -852,15 +857,23 @@ class _Engine:
         # per chunk of groups (`_prepare_occlusion`): certificates and ray verdicts per key ordinal
         self.pieces = pieces if occluder is not None else None
         self.occ_base = 0
-        self.cert = self.rows_table = self.row_index = self.ray_state = None
+        self.rows_table = self.row_index = self.ray_state = None
+        self.pending, self.pending_count = [], 0  # uncertain pairs of the chunk (`_occlude`)
         if self.pieces is not None:
             lv = self.tree.levels[-1]
             self.leaves = leaves_on_pieces(self.pieces, lv.center.T, lv.radius, lv.normal.T, lv.cos_spread,
                                            sample_face, self.tree.sample_id, samples.points_mm)
         self.leaf_needs = needs[self.tree.sample_id].any(axis=1)
-        # culling groups: GROUP_SIZE consecutive poses of one run, walked together down the tree
-        self.group_size = GROUP_SIZE
-        starts = np.flatnonzero(first | ((np.arange(m) - run_start) % GROUP_SIZE == 0))
+        # culling groups: GROUP_SIZE consecutive poses of one run, walked together down the tree; with an
+        # occluder, whole blocks between key poses (GROUP_SIZE // stride of them, at least one)
+        if occluder is not None:
+            per = max(1, GROUP_SIZE // occlusion_stride)
+            block = (np.arange(m) - run_start) // occlusion_stride
+            starts = np.flatnonzero(first | ((np.arange(m) == self.key0) & (block % per == 0)))
+            self.group_size = per * occlusion_stride
+        else:
+            starts = np.flatnonzero(first | ((np.arange(m) - run_start) % GROUP_SIZE == 0))
+            self.group_size = GROUP_SIZE
         if split_poses is not None:  # film snapshots need group boundaries at these pose counts
             split = np.asarray(split_poses, dtype=np.int64)
             starts = np.union1d(starts, split[(split > 0) & (split < m)])
@@ -990,13 +1003,12 @@ class _Engine:
             cone = (np.abs(x) <= h) & (np.abs(y) <= h)
         cone &= h > 1e-9 * self.row_scale[2]
         cone &= g > 0
-        differ = self._occlude(first_pose, leaves, cols, cone) if self.occluder is not None else None
+        if self.occluder is not None:
+            self._occlude(first_pose, leaves, cols, cone, res)
         hit = np.flatnonzero(cone)
         if len(hit) == 0:
             return
         rate = self._rate_scaled(x.reshape(-1)[hit], y.reshape(-1)[hit], h.reshape(-1)[hit], g.reshape(-1)[hit])
-        if differ is not None:
-            self._cast_differ(differ, hit, width, first_pose, cols, rate)
         col = hit % width
         self.film[tree.sample_flat[cols]] += np.bincount(col, weights=rate, minlength=width)
 
@@ -1051,84 +1063,88 @@ class _Engine:
         self.rays += len(pose)
         return ~self.occluder.blocked(self.quad.apex_mm[pose], self.samples.points_mm[sid])
 
-    def _occlude(self, first_pose: int, leaves: np.ndarray, cols: np.ndarray, cone: np.ndarray):
+    def _occlude(self, first_pose: int, leaves: np.ndarray, cols: np.ndarray, cone: np.ndarray, res) -> None:
         """Apply occlusion to the dense (poses, columns) mask `cone` of one batch, in place (module
         docstring): each (pose, leaf) takes the chunk's row state (a key pose its own certificate, another
-        pose its block's: both key poses certify it visible, or hidden); uncertain ones go sample by
-        sample, with the key poses' verdicts (certificate or ray). Returns the flat indices (sorted) of the
-        pairs where the two key poses disagree, for `_cast_differ`, or None."""
+        pose its block's: both key poses certify it visible, or hidden); the hits of uncertain ones that
+        need a ray leave the mask for `pending` (pose, sample, leaf and the product's four values),
+        resolved at the end of the chunk (`_resolve_pending`)."""
         poses, width = cone.shape
         L = self.tree.leaf_size
         state = self.rows_table[self.row_index[first_pose:first_pose + poses][:, None], leaves[None, :]]
-        cone3 = cone.reshape(poses, len(leaves), L)
+        cone3 = cone.reshape(-1, L)
         flat = state.reshape(-1)
         hidden = np.flatnonzero(flat == HIDDEN)
         if len(hidden):
-            cone3.reshape(-1, L)[hidden] = False
+            cone3[hidden] = False
         unsure = np.flatnonzero(flat == UNCERTAIN)
         if len(unsure) == 0:
-            return None
-        sub = np.flatnonzero((cone3.reshape(-1, L)[unsure] & self.needs_ray[self.tree.sample_id[leaves[unsure % len(leaves)]]]).reshape(-1))
+            return
+        lc = unsure % len(leaves)
+        sub = np.flatnonzero((cone3[unsure] & self.needs_ray[self.tree.sample_id[leaves[lc]]]).reshape(-1))
         if len(sub) == 0:
-            return None
+            return
         entry = unsure[sub // L]
+        at = entry * L + sub % L  # flat index into (poses, width)
+        cone.reshape(-1)[at] = False
         row = entry // len(leaves)
-        lc = entry - row * len(leaves)
-        col = lc * L + sub % L
-        pose = first_pose + row
-        sid = self.tree.sample_flat[cols[col]]
-        leaf = leaves[lc]
+        col = at - row * width
+        block = res.reshape(4, -1)
+        self.pending.append((first_pose + row, self.tree.sample_flat[cols[col]], block[:, at]))
+        self.pending_count += len(at)
+
+    def _resolve_pending(self) -> None:
+        """Deposit the pending (pose, sample) pairs that are visible: the key poses' verdicts from the
+        certificate or a ray (one batch of rays for the chunk), a key pose its own, another pose visible
+        if both its key poses see the sample, hidden if neither does, and its own ray where they disagree
+        (a shadow edge passes; a second batch)."""
+        if not self.pending:
+            return
+        pose = np.concatenate([p[0] for p in self.pending])
+        sid = np.concatenate([p[1] for p in self.pending])
+        xyhg = np.concatenate([p[2] for p in self.pending], axis=1)
+        self.pending, self.pending_count = [], 0
         at0, at1 = self.at0[pose], self.at1[pose]
         ask0, ask1 = np.flatnonzero(~at1), np.flatnonzero(~at0)
-        base = self.occ_base
-        seen = self._key_states(np.concatenate([self.ord0[pose[ask0]], self.ord1[pose[ask1]]]) - base,
-                                np.concatenate([sid[ask0], sid[ask1]]), np.concatenate([leaf[ask0], leaf[ask1]]))
-        v0 = np.ones(len(row), dtype=bool)
-        v1 = np.ones(len(row), dtype=bool)
-        v0[ask0] = seen[:len(ask0)] == VISIBLE
-        v1[ask1] = seen[len(ask0):] == VISIBLE
-        keep = np.where(at0, v0, np.where(at1, v1, v0 | v1))
-        drop = np.flatnonzero(~keep)
-        cone[row[drop], col[drop]] = False
-        split = np.flatnonzero(~at0 & ~at1 & (v0 != v1))  # a shadow edge passes: the pose's own ray
-        return (row[split] * width + col[split]) if len(split) else None
+        seen = self._key_states(np.concatenate([self.ord0[pose[ask0]], self.ord1[pose[ask1]]]) - self.occ_base,
+                                np.concatenate([sid[ask0], sid[ask1]]))
+        v0 = np.ones(len(pose), dtype=bool)
+        v1 = np.ones(len(pose), dtype=bool)
+        v0[ask0] = seen[:len(ask0)]
+        v1[ask1] = seen[len(ask0):]
+        keep = np.where(at0, v0, np.where(at1, v1, v0 & v1))
+        split = np.flatnonzero(~at0 & ~at1 & (v0 != v1))
+        if len(split):
+            keep[split] = self._cast(pose[split], sid[split])
+        use = np.flatnonzero(keep)
+        if len(use):
+            x, y, h, g = xyhg[:, use]
+            self.film += np.bincount(sid[use], weights=self._rate_scaled(x, y, h, g), minlength=len(self.film))
 
-    def _key_states(self, ordinal: np.ndarray, sid: np.ndarray, leaf: np.ndarray) -> np.ndarray:
-        """VISIBLE or HIDDEN (int8) of samples sid (in leaves `leaf`) from the key poses of chunk
-        ordinals `ordinal`: the (key pose, leaf) certificate where there is one, else the ray verdict,
-        each (key pose, sample) cast once per chunk (one ray batch per call)."""
-        out = self.cert[ordinal, leaf]
-        ask = np.flatnonzero(out == UNCERTAIN)
-        if len(ask):
-            o, sd = ordinal[ask], sid[ask]
-            state = self.ray_state[o, sd]
-            unknown = np.flatnonzero(state == 0)
-            if len(unknown):
-                n1 = self.ray_state.shape[1]
-                codes, inverse = np.unique(o[unknown] * n1 + sd[unknown], return_inverse=True)
-                v = np.where(self._cast(self.keys[codes // n1 + self.occ_base], codes % n1), VISIBLE, HIDDEN)
-                self.ray_state.reshape(-1)[codes] = v
-                state[unknown] = v[inverse]
-            out[ask] = state
-        return out
-
-    def _cast_differ(self, differ: np.ndarray, hit: np.ndarray, width: int, first_pose: int, cols, rate) -> None:
-        """Zero the rate of the hits (flat indices `hit` into the batch's (poses, width), sorted) at the
-        pairs `differ` (flat, sorted; a subset of hit) that are blocked from their own pose."""
-        at = np.searchsorted(hit, differ)
-        pose = first_pose + differ // width
-        sid = self.tree.sample_flat[cols[differ % width]]
-        rate[at[~self._cast(pose, sid)]] = 0.0
+    def _key_states(self, ordinal: np.ndarray, sid: np.ndarray) -> np.ndarray:
+        """Visibility (bool) of samples sid from the key poses of chunk ordinals `ordinal`, by rays, each
+        (key pose, sample) cast once per chunk (one ray batch per call)."""
+        state = self.ray_state[ordinal, sid]
+        unknown = np.flatnonzero(state == 0)
+        if len(unknown):
+            n1 = self.ray_state.shape[1]
+            codes, inverse = np.unique(ordinal[unknown] * n1 + sid[unknown], return_inverse=True)
+            v = np.where(self._cast(self.keys[codes // n1 + self.occ_base], codes % n1), VISIBLE, HIDDEN)
+            self.ray_state.reshape(-1)[codes] = v
+            state[unknown] = v[inverse]
+        return state == VISIBLE
 
     def _prepare_occlusion(self, pairs: list) -> None:
-        """Per chunk of groups: certificates (opl.visibility) for every (key pose, leaf) its groups may ask
-        of their key poses, the row-state table (per key ordinal its certificates, then per block the
-        state its two key poses agree on), each pose's row in it, and the ray verdicts (0 unknown), kept
-        across chunks for the key poses they share."""
+        """Per chunk of groups: certificates (opl.visibility) for every (block, leaf) its groups' leaves
+        may ask about, a block being the poses from one key pose to the next (held in an apex ball), so a
+        certificate holds for each of its poses; each pose's row (its block's key ordinal) in that table;
+        and the ray verdicts per (key pose, sample) (0 unknown), kept across chunks for the key poses
+        they share."""
         group = np.array([g for g, _ in pairs], dtype=np.int64)
         lo = self.ord0[self.group_start[group]]
-        hi = self.ord1[self.group_stop[group] - 1]
-        base, top = int(lo.min()), int(hi.max())
+        hi = self.ord0[self.group_stop[group] - 1]
+        base = int(lo.min())
+        top = int(self.ord1[self.group_stop[group] - 1].max())
         count = top - base + 1
         n_leaves = len(self.leaf_needs)
         cert = np.full((count, n_leaves), UNCERTAIN, dtype=np.int8)
@@ -1139,15 +1155,12 @@ class _Engine:
             row, leaf = np.nonzero(mark)
             if len(row):
                 rows, at = np.unique(row, return_inverse=True)
-                pose = self.keys[rows + base]
-                cert[row, leaf] = certify(self.pieces, self.leaves, self.quad.apex_mm[pose],
-                                          self.quad.frames[pose], self._fan_caps(pose), at, leaf)
-        blocks = np.where(cert[:-1] == cert[1:], cert[:-1], UNCERTAIN)
-        self.rows_table = np.vstack([cert, blocks, cert[-1:]])
+                centre, rho, frames, caps = self._block_balls(rows + base)
+                cert[row, leaf] = certify(self.pieces, self.leaves, centre, rho, frames, caps, at, leaf)
+        self.rows_table = cert
         p0, p1 = int(self.group_start[group.min()]), int(self.group_stop[group.max()])
-        o0, o1 = self.ord0[p0:p1] - base, self.ord1[p0:p1] - base
         index = np.full(self.quad.count, -1, dtype=np.int64)
-        index[p0:p1] = np.where(self.at0[p0:p1], o0, np.where(self.at1[p0:p1], o1, count + o0))
+        index[p0:p1] = self.ord0[p0:p1] - base
         self.row_index = index
         rays = np.zeros((count, self.samples.count + 1), dtype=np.int8)
         old = self.ray_state
@@ -1155,20 +1168,29 @@ class _Engine:
             a, b = max(base, self.occ_base), min(top, self.occ_base + len(old) - 1)
             if a <= b:
                 rays[a - base:b - base + 1] = old[a - self.occ_base:b - self.occ_base + 1]
-        self.cert, self.ray_state, self.occ_base = cert, rays, base
+        self.ray_state, self.occ_base = rays, base
 
-    def _fan_caps(self, key_pose: np.ndarray) -> np.ndarray:
-        """(k, 2) |x / h|, |y / h| bounds of the fan certified for each key pose: the footprint's
-        half-angles plus the apex motion to the neighbouring key poses over the standoff, plus FAN_MARGIN
-        (a leaf outside only gets rays)."""
-        prev = np.maximum(key_pose - self.stride, 0)
-        nxt = np.minimum(key_pose + self.stride, self.quad.count - 1)
-        frames = self.quad.frames[key_pose]
-        apex = self.quad.apex_mm[key_pose]
-        shift = np.maximum(np.abs(np.einsum("ki,kij->kj", self.quad.apex_mm[prev] - apex, frames)),
-                           np.abs(np.einsum("ki,kij->kj", self.quad.apex_mm[nxt] - apex, frames)))
-        grow = shift[:, :2] / self.gun.standoff_mm + FAN_MARGIN
-        return np.column_stack([self.ta + grow[:, 0], self.tb + grow[:, 1]])
+    def _block_balls(self, ordinal: np.ndarray):
+        """For the blocks starting at key ordinals `ordinal` (sorted): the ball holding their poses' apexes
+        (centre (k, 3), radius (k,) mm), the gun frame of the middle pose (k, 3, 3), and the fan's |x / h|,
+        |y / h| bounds (k, 2): the footprint's half-angles plus the ball's radius over the standoff, the
+        block's rotation and FAN_MARGIN (a leaf outside the fan only gets rays)."""
+        first = self.keys[ordinal]
+        stop = np.searchsorted(self.ord0, ordinal, side="right")  # poses of a block: key0 == its key pose
+        sizes = stop - first
+        starts = np.cumsum(sizes) - sizes
+        pose = np.repeat(first - starts, sizes) + np.arange(int(sizes.sum()))
+        apex = self.quad.apex_mm[pose]
+        lo = np.minimum.reduceat(apex, starts)
+        hi = np.maximum.reduceat(apex, starts)
+        centre = 0.5 * (lo + hi)
+        rho = np.sqrt(np.maximum.reduceat(((apex - np.repeat(centre, sizes, axis=0)) ** 2).sum(axis=1), starts))
+        rho = rho * (1 + 1e-9) + 1e-9
+        frames = self.quad.frames[first + (sizes - 1) // 2]
+        cos_turn = (np.einsum("kij,kij->k", self.quad.frames[pose], np.repeat(frames, sizes, axis=0)) - 1.0) / 2.0
+        turn = np.maximum.reduceat(np.arccos(np.clip(cos_turn, -1.0, 1.0)), starts)
+        grow = rho / self.gun.standoff_mm + turn + FAN_MARGIN
+        return centre, rho, frames, np.column_stack([self.ta + grow, self.tb + grow])
 
     def run(self, progress: Progress | None, group_chunk: int, cuts: np.ndarray | None = None) -> list[np.ndarray]:
         """Deposit every group of poses in order; returns the film after each group count in `cuts`."""
@@ -1186,6 +1208,9 @@ class _Engine:
             for group, leaves in pairs:
                 if len(leaves):
                     self._deposit_group(group, leaves)
+                if self.pending_count > self.max_pairs // 4:
+                    self._resolve_pending()
+            self._resolve_pending()
             if b in cuts:
                 snaps[int(b)] = self.film[:-1].copy()
             if progress is not None:

@@ -42,7 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import ConvexHull, QhullError
+from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
 
 #: A piece grows over connected faces whose normal is within acos(GROW_COS) (72.5 deg) of an axis.
 GROW_COS = 0.3
@@ -74,7 +74,8 @@ class Terrain:
     """One terrain piece: axis (3,) unit m, frame (2, 3) in-plane unit axes (e1 x e2 = m), slab (lo, hi)
     of m . x over its vertices (mm); hull (h, 3) and inner (k, 3) half-planes [nx, ny, c] (n . p <= c, n
     unit) of D's convex hull and of K (empty if K is), in frame coordinates (mm), K being the hull
-    shrunk by shrink_mm (0: D is convex, K = D up to TOLERANCE); band_hi the highest m . x of a face
+    shrunk by shrink_mm; outer and core, polygons of at most 8 edges around the hull and inside K (the
+    cheap forms the per-pair tests use) (0: D is convex, K = D up to TOLERANCE); band_hi the highest m . x of a face
     that reaches outside K (-inf when D is convex); faces (f,) occluder face indices."""
 
     axis: np.ndarray
@@ -83,6 +84,8 @@ class Terrain:
     hi: float
     hull: np.ndarray
     inner: np.ndarray
+    outer: np.ndarray
+    core: np.ndarray
     shrink_mm: float
     band_hi: float
     faces: np.ndarray
@@ -284,21 +287,23 @@ def _terrain(v, tri, normals, members, m, topo, pts, tol) -> Terrain | None:
     poly = q[loop]
     if _signed_area(poly) <= 0 or not _simple_polygon(poly, tol):
         return None
-    hull, inner, shrink = _hull_and_inner(poly, q[faces[::max(1, len(faces) // 64)]].mean(axis=1), tol)
+    hull, inner, shrink, deep = _hull_and_inner(poly, q[faces[::max(1, len(faces) // 64)]].mean(axis=1), tol)
     if hull is None:
         return None
+    outer, _ = _few_sided(hull, deep, tol)
+    _, core = _few_sided(inner, deep, tol) if len(inner) else (None, inner)
     height = pts @ m
     return Terrain(axis=m, frame=frame, lo=float(height.min()), hi=float(height.max()), hull=hull,
-                   inner=inner, shrink_mm=shrink, band_hi=-math.inf, faces=members)
+                   inner=inner, outer=outer, core=core, shrink_mm=shrink, band_hi=-math.inf, faces=members)
 
 
 def _with_band(v, faces, piece: Terrain, tol) -> Terrain:
-    """The piece with band_hi: the highest m . x of a face that reaches outside K (-inf if D is
-    convex)."""
-    if not (len(piece.inner) and piece.shrink_mm > 0):
+    """The piece with band_hi: the highest m . x of a face that reaches outside its core (-inf where the
+    core is D itself: D convex with at most 8 edges)."""
+    if not len(piece.core) or (piece.shrink_mm == 0 and len(piece.inner) <= 8):
         return piece
     qf = v[faces] @ piece.frame.T  # (f, 3, 2)
-    depth = piece.inner[:, 2][None, None, :] - qf @ piece.inner[:, :2].T  # (f, 3, k)
+    depth = piece.core[:, 2][None, None, :] - qf @ piece.core[:, :2].T  # (f, 3, k)
     reach = (depth.min(axis=2) <= tol).any(axis=1)
     band = float((v[faces[reach]] @ piece.axis).max()) if reach.any() else -math.inf
     return dataclasses.replace(piece, band_hi=band)
@@ -391,7 +396,7 @@ def _hull_and_inner(poly: np.ndarray, face_centers: np.ndarray, tol: float):
     try:
         hull = ConvexHull(poly)
     except (QhullError, ValueError):
-        return None, None, 0.0
+        return None, None, 0.0, None
     eq = hull.equations  # n . p + off <= 0 inside, n unit
     planes = np.column_stack([eq[:, 0], eq[:, 1], -eq[:, 2]])
     depth = planes[:, 2][None, :] - poly @ planes[:, :2].T  # (b, h) distance of each vertex inside each edge line
@@ -403,7 +408,27 @@ def _hull_and_inner(poly: np.ndarray, face_centers: np.ndarray, tol: float):
     centre_depth = np.min(inner[:, 2][None, :] - face_centers @ inner[:, :2].T, axis=1)
     if not (centre_depth > tol).any():
         inner = np.zeros((0, 3))
-    return planes, inner, shrink
+    return planes, inner, shrink, face_centers[int(np.argmax(centre_depth))]
+
+
+def _few_sided(planes: np.ndarray, inside_point, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """(outer, core): half-planes of a convex polygon of at most 8 edges holding the convex polygon of
+    `planes` (its extents along 8 directions) and of one inside it (the hull of its vertices extreme
+    along those directions; empty if it has none), for cheap tests."""
+    if len(planes) == 0:
+        return planes, planes
+    vert = HalfspaceIntersection(np.column_stack([planes[:, :2], -planes[:, 2]]), inside_point).intersections
+    ang = np.arange(8) * np.pi / 4
+    d = np.column_stack([np.cos(ang), np.sin(ang)])
+    outer = np.column_stack([d, (vert @ d.T).max(axis=0) + tol])
+    if len(planes) <= 8:
+        return outer, planes
+    pick = vert[np.unique(np.argmax(vert @ d.T, axis=0))]
+    try:
+        eq = ConvexHull(pick).equations
+    except (QhullError, ValueError):
+        return outer, np.zeros((0, 3))
+    return outer, np.column_stack([eq[:, 0], eq[:, 1], -eq[:, 2] - tol])
 
 
 # --------------------------------------------------------------------------------------------------
@@ -490,7 +515,7 @@ class Leaves:
     """Balls of sample leaves: center (n, 3), radius (n,) mm; mean unit normal (n, 3) with cos_spread,
     sin_spread (n,) of the widest sample normal about it (cos -1: undefined); piece (n,) the terrain all
     the leaf's samples lie on (-1 none or several); in_k (n,) the leaf's samples project into that
-    piece's K."""
+    piece's core (inside K)."""
 
     center: np.ndarray
     radius: np.ndarray
@@ -515,9 +540,9 @@ def leaves_on_pieces(occ: Occluders, center, radius, normal, cos_spread, sample_
     pts = np.vstack([points, points[:1]])[np.where(real, leaf_samples, 0)]  # (leaves, L, 3), padding: any sample
     for p, terrain in enumerate(occ.own):
         sel = np.flatnonzero(piece == p)
-        if len(sel) and len(terrain.inner):
+        if len(sel) and len(terrain.core):
             q = pts[sel] @ terrain.frame.T  # (s, L, 2)
-            depth = terrain.inner[:, 2][None, None, :] - q @ terrain.inner[:, :2].T
+            depth = terrain.core[:, 2][None, None, :] - q @ terrain.core[:, :2].T
             in_k[sel] = (np.where(real[sel], depth.min(axis=2), np.inf) > occ.tol_mm).all(axis=1)
     cos_spread = np.asarray(cos_spread, dtype=float)
     return Leaves(center=np.ascontiguousarray(center), radius=radius, normal=np.ascontiguousarray(normal),
@@ -525,12 +550,14 @@ def leaves_on_pieces(occ: Occluders, center, radius, normal, cos_spread, sample_
                   sin_spread=np.sqrt(np.clip(1.0 - cos_spread**2, 0.0, 1.0)), piece=piece, in_k=in_k)
 
 
-def certify(occ: Occluders, leaves: Leaves, apex: np.ndarray, frames: np.ndarray, cap: np.ndarray,
-            pair_key: np.ndarray, pair_leaf: np.ndarray) -> np.ndarray:
-    """(N,) int8 VISIBLE, HIDDEN or UNCERTAIN for the segments from key apex[pair_key] (rows of apex
-    (K, 3) mm, frames (K, 3, 3)) to the samples of leaf pair_leaf; pairs sorted by pair_key. A key's fan
-    is the pyramid over the leaves it is paired with here that lie within |x / h|, |y / h| <= cap (K, 2)
-    in its gun frame; the others stay uncertain (module docstring)."""
+def certify(occ: Occluders, leaves: Leaves, apex: np.ndarray, rho: np.ndarray, frames: np.ndarray,
+            cap: np.ndarray, pair_key: np.ndarray, pair_leaf: np.ndarray) -> np.ndarray:
+    """(N,) int8 VISIBLE, HIDDEN or UNCERTAIN for every segment from a point of the apex ball (apex[k],
+    rho[k]) (rows of apex (K, 3) mm, rho (K,) mm, frames (K, 3, 3) gun frames) to a sample of the leaf,
+    for the pairs (pair_key, pair_leaf) sorted by pair_key. A row's fan is the pyramid from its apex
+    over the leaves it is paired with here that lie within |x / h|, |y / h| <= cap (K, 2) in its gun
+    frame; the others stay uncertain (module docstring). Every test holds for the whole ball: clusters
+    grown by rho, planes and slabs passed by rho."""
     state = np.full(len(pair_key), UNCERTAIN, dtype=np.int8)
     if len(pair_key) == 0:
         return state
@@ -541,20 +568,22 @@ def certify(occ: Occluders, leaves: Leaves, apex: np.ndarray, frames: np.ndarray
     if len(keep) == 0:
         return state
     key, leaf, c, r = pair_key[keep], pair_leaf[keep], c[keep], r[keep]
-    a_pt = apex[key]
+    a_pt, rh = apex[key], rho[key]
     row_of_pair = np.searchsorted(rows, key)
-    fan_row, cl = _in_fan(occ.clusters, apex[rows], frames[rows], fan)
-    front = _front(occ, apex[rows][fan_row], cl)
+    fan_row, cl = _in_fan(occ.clusters, apex[rows], rho[rows], frames[rows], fan)
+    front = _front(occ, apex[rows][fan_row], rho[rows][fan_row], cl)
     n_pieces = len(occ.pieces)
     width = n_pieces + 1  # loose clusters last
     piece_of = np.where(occ.clusters.piece[cl] >= 0, occ.clusters.piece[cl], n_pieces)
     slot = fan_row * width + piece_of
     count = np.bincount(slot, minlength=len(rows) * width).reshape(len(rows), width)
     back = np.bincount(slot, weights=~front, minlength=len(rows) * width).reshape(len(rows), width) > 0
-    csr = _csr(slot, cl, len(rows) * width), _csr(slot[~front], cl[~front], len(rows) * width)
+    back_entry = np.flatnonzero(~front)
+    csr = _csr(slot, np.arange(len(cl)), len(rows) * width), _csr(slot[back_entry], back_entry, len(rows) * width)
+    spheres = _entry_spheres(occ, apex[rows][fan_row], rho[rows][fan_row], cl)
 
     own = leaves.piece[leaf]
-    own_ok = (own >= 0) & leaves.in_k[leaf] & _faces_apex(leaves, leaf, a_pt, c, r, occ.tol_mm)
+    own_ok = (own >= 0) & leaves.in_k[leaf] & _faces_apex(leaves, leaf, a_pt, rh, c, r, occ.tol_mm)
     hidden = np.zeros(len(keep), dtype=bool)
     checked = np.zeros(len(keep), dtype=bool)  # the own piece's terrain test ran
     tests: list[tuple[np.ndarray, int, bool]] = []  # (pairs, piece, back-facing clusters only)
@@ -567,18 +596,18 @@ def certify(occ: Occluders, leaves: Leaves, apex: np.ndarray, frames: np.ndarray
         mine_terrain = occ.own[q]
         if mine_terrain.band_hi > -math.inf:
             k = np.flatnonzero(mine & own_ok)
-            own_ok[k] = _band_inside(occ, mine_terrain, a_pt[k], c[k], r[k])
+            own_ok[k] = _band_inside(occ, mine_terrain, a_pt[k], rh[k], c[k], r[k])
         if back[:, q].any():
             tests.append((np.flatnonzero(mine & own_ok & back[row_of_pair, q]), q, True))
         other = np.flatnonzero(in_row & (own != q))
         if len(other):
-            clear, blocks = _other_tests(occ, piece, a_pt[other], c[other], r[other])
+            clear, blocks = _other_tests(occ, piece, a_pt[other], rh[other], c[other], r[other])
             hidden[other] |= blocks
             tests.append((other[~clear & ~blocks], q, False))
     if count[:, n_pieces].any():
         tests.append((np.flatnonzero(count[row_of_pair, n_pieces] > 0), n_pieces, False))
     candidate = own_ok & checked & ~hidden
-    missed = _bundle_misses(occ, csr, width, row_of_pair, a_pt, c, r, tests, candidate)
+    missed = _bundle_misses(csr, spheres, width, row_of_pair, a_pt, c, r, tests, candidate)
     state[keep] = np.where(hidden, HIDDEN, np.where(candidate & missed, VISIBLE, UNCERTAIN))
     return state
 
@@ -606,8 +635,9 @@ def _fans(apex, frames, pair_key, c, r, cap):
     return rows, fan, inside
 
 
-def _in_fan(clusters: Clusters, apex, frames, fan, budget: int = 4_000_000):
-    """(row, cluster) pairs whose bounding sphere may meet the row's pyramid (`_fans`)."""
+def _in_fan(clusters: Clusters, apex, rho, frames, fan, budget: int = 4_000_000):
+    """(row, cluster) pairs whose bounding sphere, grown by the row's apex radius rho, may meet the row's
+    pyramid (`_fans`): every segment from the apex ball to the row's leaves lies within rho of the fan."""
     out_r, out_c = [], []
     count = len(clusters.radius)
     step = max(1, budget // max(3 * count, 1))
@@ -617,11 +647,11 @@ def _in_fan(clusters: Clusters, apex, frames, fan, budget: int = 4_000_000):
         g = f.transpose(0, 2, 1).reshape(3 * k, 3) @ clusters.center.T  # (3 k, C): x, y, h per key
         g = g.reshape(k, 3, count) - np.einsum("ki,kij->kj", apex[a:a + step], f)[:, :, None]
         x, y, h = g[:, 0], g[:, 1], g[:, 2]
-        rad = clusters.radius[None, :]
-        f = fan[a:a + step]
-        ok = (h > -rad) & (h < f[:, 2:3] + rad)
+        rad = clusters.radius[None, :] + rho[a:a + step, None]
+        fa = fan[a:a + step]
+        ok = (h > -rad) & (h < fa[:, 2:3] + rad)
         for col, comp in ((0, x), (1, y)):
-            u = f[:, col:col + 1]
+            u = fa[:, col:col + 1]
             ok &= np.abs(comp) - u * h <= rad * np.sqrt(1.0 + u * u)
         rr, cc = np.nonzero(ok)
         out_r.append(rr + a)
@@ -629,73 +659,76 @@ def _in_fan(clusters: Clusters, apex, frames, fan, budget: int = 4_000_000):
     return np.concatenate(out_r), np.concatenate(out_c)
 
 
-def _front(occ: Occluders, apex, cl) -> np.ndarray:
-    """(m,) bool: every face of cluster cl[i] has apex[i] strictly in front of its plane."""
+def _front(occ: Occluders, apex, rho, cl) -> np.ndarray:
+    """(m,) bool: every face of cluster cl[i] has the whole apex ball (apex[i], rho[i]) strictly in front
+    of its plane."""
     cs = occ.clusters
     w = apex - cs.center[cl]
-    dist = np.linalg.norm(w, axis=1)
-    cos_phi = np.einsum("ij,ij->i", w, cs.normal[cl]) / np.maximum(dist, 1e-300)
+    dist = np.sqrt((w * w).sum(axis=1))
+    cos_phi = (w * cs.normal[cl]).sum(axis=1) / np.maximum(dist, 1e-300)
     sin_phi = np.sqrt(np.clip(1.0 - cos_phi**2, 0.0, 1.0))
     ca, sa = cs.cos_spread[cl], cs.sin_spread[cl]
     bound = dist * (cos_phi * ca - sin_phi * sa) - cs.radius[cl]
-    out = (cos_phi > 0) & (ca > 0) & (bound > occ.tol_mm)
+    out = (cos_phi > 0) & (ca > 0) & (bound > rho + occ.tol_mm)
     rest = np.flatnonzero(~out)
     if len(rest):
         side = np.einsum("isj,ij->is", cs.tri_normal[cl[rest]], apex[rest]) - cs.tri_offset[cl[rest]]
-        out[rest] = (side > occ.tol_mm).all(axis=1)
+        out[rest] = (side > (rho[rest] + occ.tol_mm)[:, None]).all(axis=1)
     return out
 
 
-def _faces_apex(leaves: Leaves, leaf, a_pt, c, r, tol) -> np.ndarray:
-    """(N,) bool: every sample of the leaf faces the apex (n . (apex - s) > 0), from its normal cone."""
+def _faces_apex(leaves: Leaves, leaf, a_pt, rho, c, r, tol) -> np.ndarray:
+    """(N,) bool: every sample of the leaf faces every point of the apex ball (n . (a - s) > 0), from its
+    normal cone."""
     w = a_pt - c
-    dist = np.linalg.norm(w, axis=1)
-    cos_phi = np.einsum("ij,ij->i", w, leaves.normal[leaf]) / np.maximum(dist, 1e-300)
+    dist = np.sqrt((w * w).sum(axis=1))
+    cos_phi = (w * leaves.normal[leaf]).sum(axis=1) / np.maximum(dist, 1e-300)
     sin_phi = np.sqrt(np.clip(1.0 - cos_phi**2, 0.0, 1.0))
     ca, sa = leaves.cos_spread[leaf], leaves.sin_spread[leaf]
-    return (cos_phi > 0) & (ca > 0) & (dist * (cos_phi * ca - sin_phi * sa) > r + tol)
+    return (cos_phi > 0) & (ca > 0) & (dist * (cos_phi * ca - sin_phi * sa) > r + rho + tol)
 
 
-def _other_tests(occ: Occluders, piece: Terrain, a_pt, c, r):
-    """For the segments from a_pt to the balls (c, r), not on this piece: (clear, blocks), (N,) bool:
-    clear - no segment meets the piece's slab, or the part inside it projects outside D's hull; blocks -
-    the apex and the ball lie beyond opposite faces of the slab and the part inside projects into K."""
+def _other_tests(occ: Occluders, piece: Terrain, a_pt, rho, c, r):
+    """For the segments from the apex balls (a_pt, rho) to the leaf balls (c, r), not on this piece:
+    (clear, blocks), (N,) bool: clear - no segment meets the piece's slab, or the part inside it
+    projects outside D's hull; blocks - the apex ball and the leaf ball lie beyond opposite faces of the
+    slab and the part inside projects into the piece's core (inside K)."""
     eps = SLAB_MARGIN_MM + occ.tol_mm
     lo, hi = piece.lo - eps, piece.hi + eps
     a = a_pt @ piece.axis
     l = c @ piece.axis
-    clear = ((a > hi) & (l - r > hi)) | ((a < lo) & (l + r < lo))
+    clear = ((a - rho > hi) & (l - r > hi)) | ((a + rho < lo) & (l + r < lo))
     blocks = np.zeros(len(a), dtype=bool)
     rest = np.flatnonzero(~clear)
     if len(rest):
-        a, l, r, a_pt, c = a[rest], l[rest], r[rest], a_pt[rest], c[rest]
-        t0, t1 = _slab_interval(a, l - a - r, l - a + r, lo, hi)
-        p0, p1, rad = _capsule(piece, a_pt, c, r, t0, t1, occ.tol_mm)
-        clear[rest] = _capsule_outside(piece.hull, p0, p1, rad)
-        across = ((a > hi) & (l + r < lo)) | ((a < lo) & (l - r > hi))
+        a, l, r, rho, a_pt, c = a[rest], l[rest], r[rest], rho[rest], a_pt[rest], c[rest]
+        t0, t1 = _slab_interval(a, l, rho, r, lo, hi)
+        p0, p1, rad = _capsule(piece, a_pt, rho, c, r, t0, t1, occ.tol_mm)
+        clear[rest] = _capsule_outside(piece.outer, p0, p1, rad)
+        across = ((a - rho > hi) & (l + r < lo)) | ((a + rho < lo) & (l - r > hi))
         k = np.flatnonzero(across)
         if len(k):
-            blocks[rest[k]] = _capsule_inside(piece.inner, p0[k], p1[k], rad[k])
+            blocks[rest[k]] = _capsule_inside(piece.core, p0[k], p1[k], rad[k])
     return clear, blocks
 
 
-def _band_inside(occ: Occluders, piece: Terrain, a_pt, c, r):
+def _band_inside(occ: Occluders, piece: Terrain, a_pt, rho, c, r):
     """(N,) bool, for leaves on this piece: the part of the segments no higher than band_hi projects
-    into K, so that wherever a segment is over D but not over K it is above the piece."""
+    into the core, so that wherever a segment is over D but not over the core it is above the piece."""
     eps = SLAB_MARGIN_MM + occ.tol_mm
-    a = a_pt @ piece.axis
-    l = c @ piece.axis
-    t0, t1 = _slab_interval(a, l - a - r, l - a + r, -math.inf, piece.band_hi + eps)
-    p0, p1, rad = _capsule(piece, a_pt, c, r, t0, t1, occ.tol_mm)
-    return (t0 > t1) | _capsule_inside(piece.inner, p0, p1, rad)
+    t0, t1 = _slab_interval(a_pt @ piece.axis, c @ piece.axis, rho, r, -math.inf, piece.band_hi + eps)
+    p0, p1, rad = _capsule(piece, a_pt, rho, c, r, t0, t1, occ.tol_mm)
+    return (t0 > t1) | _capsule_inside(piece.core, p0, p1, rad)
 
 
-def _capsule(piece: Terrain, a_pt, c, r, t0, t1, tol):
+def _capsule(piece: Terrain, a_pt, rho, c, r, t0, t1, tol):
     """End points (N, 2) in the piece's frame and radius (N,) of a 2D capsule holding the projections of
-    the points at t in [t0, t1] of every segment from a_pt to the ball (c, r)."""
+    the points at t in [t0, t1] of every segment from the ball (a_pt, rho) to the ball (c, r): within
+    (1 - t) rho + t r of the axis point a_pt + t (c - a_pt)."""
     p0 = (a_pt + t0[:, None] * (c - a_pt)) @ piece.frame.T
     p1 = (a_pt + t1[:, None] * (c - a_pt)) @ piece.frame.T
-    return p0, p1, np.clip(t1, 0.0, 1.0) * r + tol
+    t0, t1 = np.clip(t0, 0.0, 1.0), np.clip(t1, 0.0, 1.0)
+    return p0, p1, np.maximum((1 - t0) * rho + t0 * r, (1 - t1) * rho + t1 * r) + tol
 
 
 def _capsule_inside(planes, p0, p1, rad) -> np.ndarray:
@@ -712,13 +745,15 @@ def _capsule_outside(planes, p0, p1, rad) -> np.ndarray:
     return ((p0 @ planes[:, :2].T >= lim) & (p1 @ planes[:, :2].T >= lim)).any(axis=1)
 
 
-def _slab_interval(a, s_lo, s_hi, lo, hi):
-    """[t0, t1] in [0, 1] (t0 = 1 > t1 = 0 if empty) holding every t at which a + t s, for some s in
-    [s_lo, s_hi], lies in [lo, hi] (lo may be -inf): where a + t s_lo <= hi and a + t s_hi >= lo."""
+def _slab_interval(a, l, rho, r, lo, hi):
+    """[t0, t1] in [0, 1] (t0 = 1 > t1 = 0 if empty) holding every t at which a point of a segment from
+    the ball (height a, radius rho) to the ball (height l, radius r) can lie in [lo, hi] (lo may be
+    -inf): its height is within (1 - t) rho + t r of a + t (l - a), so where the lower bound a - rho +
+    t (l - a - r + rho) <= hi and the upper bound a + rho + t (l - a + r - rho) >= lo."""
     t0 = np.zeros(len(a))
     t1 = np.ones(len(a))
     with np.errstate(invalid="ignore", over="ignore"):
-        for alpha, beta in ((a - hi, s_lo), (lo - a, -s_hi)):  # alpha + beta t <= 0
+        for alpha, beta in ((a - rho - hi, l - a - r + rho), (lo - a - rho, -(l - a + r - rho))):  # alpha + beta t <= 0
             if np.isneginf(alpha).all():
                 continue
             root = -alpha / np.where(beta != 0, beta, 1.0)
@@ -729,46 +764,50 @@ def _slab_interval(a, s_lo, s_hi, lo, hi):
     return np.where(empty, 1.0, t0), np.where(empty, 0.0, t1)
 
 
-def _csr(slot: np.ndarray, cl: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
-    """(offsets (size + 1,), clusters sorted by slot): the clusters of slot i are cl[offsets[i]:offsets[i+1]]."""
+def _csr(slot: np.ndarray, entry: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """(offsets (size + 1,), entries sorted by slot): the entries of slot i are at offsets[i]:offsets[i+1]."""
     order = np.argsort(slot, kind="stable")
-    return np.concatenate([[0], np.cumsum(np.bincount(slot, minlength=size))]), cl[order]
+    return np.concatenate([[0], np.cumsum(np.bincount(slot, minlength=size))]), entry[order]
 
 
-def _bundle_misses(occ: Occluders, csr, width, row_of_pair, a_pt, c, r, tests, candidate) -> np.ndarray:
+def _entry_spheres(occ: Occluders, apex, rho, cl):
+    """Per in-fan (key, cluster) entry, the cluster sphere grown by the key's apex radius rho, seen from
+    the apex's centre: w (m, 3) = centre - apex, |w|, the radius R (with tolerance), sin and cos of the
+    half-angle asin(R / |w|) (1, 0 if the apex is inside). A segment from the ball that meets the
+    cluster has its parallel from the centre within rho of it."""
+    w = occ.clusters.center[cl] - apex
+    wn = np.sqrt((w * w).sum(axis=1))
+    R = occ.clusters.radius[cl] + rho + occ.tol_mm
+    sin_g = np.minimum(R / np.maximum(wn, 1e-300), 1.0)
+    return w, wn, R, sin_g, np.sqrt(1.0 - sin_g * sin_g)
+
+
+def _bundle_misses(csr, spheres, width, row_of_pair, a_pt, c, r, tests, candidate) -> np.ndarray:
     """(N,) bool: for every (pairs, piece, back only) in tests, the pair's cone from the apex around its
-    leaf ball misses each in-fan cluster of that piece (only the back-facing ones if back only); csr:
-    (`_csr` of all in-fan clusters, of the back-facing ones) by row x width + piece."""
+    leaf ball misses each in-fan cluster of that piece (only the back-facing ones if back only): the
+    sphere lies beyond the ball, behind the apex, or wider in angle from the cone's axis than the cone's
+    and its own half-angles (the truncated cone holds every segment from the apex to the ball). csr: (all
+    entries, the back-facing ones) by row x width + piece (`_csr`); spheres: `_entry_spheres`."""
     ok = np.ones(len(a_pt), dtype=bool)
+    w, wn, R, sin_g, cos_g = spheres
+    axis = c - a_pt
+    d = np.sqrt((axis * axis).sum(axis=1))
+    u = axis / np.maximum(d, 1e-300)[:, None]
+    sin_b = np.minimum(r / np.maximum(d, 1e-300), 1.0)
+    cos_b = np.sqrt(1.0 - sin_b * sin_b)
     for pairs, q, back_only in tests:
         pairs = pairs[candidate[pairs]]
         if len(pairs) == 0:
             continue
-        offsets, cl_sorted = csr[1] if back_only else csr[0]
+        offsets, entries = csr[1] if back_only else csr[0]
         at = row_of_pair[pairs] * width + q
-        start, stop = offsets[at], offsets[at + 1]
-        count = stop - start
+        start, count = offsets[at], offsets[at + 1] - offsets[at]
         pair = np.repeat(pairs, count)
-        pos = np.repeat(start - np.cumsum(count) + count, count) + np.arange(int(count.sum()))
-        cl = cl_sorted[pos]
-        hit = ~_cone_misses(occ.clusters, cl, a_pt[pair], c[pair], r[pair], occ.tol_mm)
+        e = entries[np.repeat(start - np.cumsum(count) + count, count) + np.arange(int(count.sum()))]
+        we, ue = w[e], u[pair]
+        wu = we[:, 0] * ue[:, 0] + we[:, 1] * ue[:, 1] + we[:, 2] * ue[:, 2]
+        Re, de, re = R[e], d[pair], r[pair]
+        wide = (de > re) & (wn[e] > Re) & (wu < wn[e] * (cos_b[pair] * cos_g[e] - sin_b[pair] * sin_g[e]))
+        hit = ~(wide | (wu - Re > de + re) | (wu + Re < 0))
         ok[pair[hit]] = False
     return ok
-
-
-def _cone_misses(clusters: Clusters, cl, a_pt, c, r, tol) -> np.ndarray:
-    """(m,) bool: sphere cl misses the truncated cone from a_pt around the ball (c, r) (which holds every
-    segment from a_pt to the ball)."""
-    axis = c - a_pt
-    d = np.linalg.norm(axis, axis=1)
-    u = axis / np.maximum(d, 1e-300)[:, None]
-    w = clusters.center[cl] - a_pt
-    R = clusters.radius[cl] + tol
-    wn = np.linalg.norm(w, axis=1)
-    wu = np.einsum("ij,ij->i", w, u)
-    sin_b = np.clip(r / np.maximum(d, 1e-300), 0.0, 1.0)
-    sin_g = np.clip(R / np.maximum(wn, 1e-300), 0.0, 1.0)
-    cos_b, cos_g = np.sqrt(1.0 - sin_b**2), np.sqrt(1.0 - sin_g**2)
-    cos_angle = wu / np.maximum(wn, 1e-300)
-    outside = (d > r) & (wn > R) & (cos_angle < cos_b * cos_g - sin_b * sin_g)
-    return outside | (wu - R > d + r) | (wu + R < 0)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
+import opl.coating as coating
 from opl.coating import (
     CoatingMap,
     SprayRecord,
@@ -159,12 +160,21 @@ def test_occluder_plate_casts_a_shadow(plate_scene, backend):
     assert coating.rays_cast > 0
 
 
-def test_coarse_occlusion_equals_casting_at_every_pose(plate_scene):
+def test_coarse_occlusion_equals_casting_at_every_pose(plate_scene, monkeypatch):
     samples, record, _ = plate_scene
     coarse = simulate_coating(BETA, samples, record)
     exact = simulate_coating(BETA, samples, record, occlusion_step_mm=0.0)
-    np.testing.assert_array_equal(coarse.thickness_mm, exact.thickness_mm)
-    assert coarse.rays_cast < 0.75 * exact.rays_cast
+    # the same terms; the pairs the certificates leave to rays are added at the end of a chunk, and which
+    # pairs those are depends on the key poses, so the sums may differ in the last bits
+    np.testing.assert_allclose(coarse.thickness_mm, exact.thickness_mm, rtol=1e-13, atol=1e-15)
+    assert (coarse.thickness_mm == 0).sum() == (exact.thickness_mm == 0).sum()
+    # the key poses' saving, with rays only (no certificates)
+    monkeypatch.setattr(coating, "build_occluders", lambda vertices, faces: None)
+    coarse_rays = simulate_coating(BETA, samples, record)
+    exact_rays = simulate_coating(BETA, samples, record, occlusion_step_mm=0.0)
+    np.testing.assert_allclose(coarse_rays.thickness_mm, exact.thickness_mm, rtol=1e-13, atol=1e-15)
+    assert coarse_rays.rays_cast < 0.75 * exact_rays.rays_cast
+    assert coarse.rays_cast < coarse_rays.rays_cast  # certificates decide part of it
 
 
 def _tumbling_record(radius=360.0, k=120):
@@ -346,16 +356,20 @@ def test_a_separate_occluder_mesh_blocks_paint_on_the_part():
     assert shielded.transfer_efficiency == 0.0
 
 
-def test_visibility_cache_gives_the_film_of_per_batch_key_casts(plate_scene):
-    # the key-pose and block caches (default) against no cache (max_floats too small for two rows of
-    # samples: each batch dedupes its own key casts) and against a ray at every pose
+def test_visibility_cache_gives_the_film_of_per_batch_key_casts(plate_scene, monkeypatch):
+    # one chunk of groups (default) against chunks of a few groups (max_floats too small for more: the
+    # tables start afresh each chunk, keeping the key poses' rays they share) and a ray at every pose
     samples, record, _ = plate_scene
     cached = simulate_coating(BETA, samples, record)
     uncached = simulate_coating(BETA, samples, record, max_floats=4 * (samples.count + 1))
     every = simulate_coating(BETA, samples, record, occlusion_step_mm=0.0)
     np.testing.assert_allclose(cached.thickness_mm, uncached.thickness_mm, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(cached.thickness_mm, every.thickness_mm, rtol=1e-12, atol=1e-15)
-    assert 0 < cached.rays_cast <= uncached.rays_cast < every.rays_cast
+    assert 0 < cached.rays_cast <= uncached.rays_cast
     again = simulate_coating(BETA, samples, record)
     np.testing.assert_array_equal(cached.thickness_mm, again.thickness_mm)
     assert again.rays_cast == cached.rays_cast
+    monkeypatch.setattr(coating, "build_occluders", lambda vertices, faces: None)  # rays only
+    rays = simulate_coating(BETA, samples, record)
+    rays_every = simulate_coating(BETA, samples, record, occlusion_step_mm=0.0)
+    assert cached.rays_cast < rays.rays_cast < rays_every.rays_cast

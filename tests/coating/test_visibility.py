@@ -55,25 +55,25 @@ def leaves_of(mesh, samples):
     return occ, leaves, tree
 
 
-def check_against_exact(mesh, samples, apexes, aims, cap=(0.9, 0.6), max_segments=3000):
+def check_against_exact(mesh, samples, apexes, aims, cap=(0.9, 0.6), max_segments=3000, rho=0.0):
     """Certify every (apex, leaf) pair, with the gun at each apex pointing at its aim point; every
     certified pair must agree with the exact test on the leaf's samples (max_segments of them, half
-    visible, half hidden, drawn at random). Returns the verdicts and whether each leaf's centre is in
-    the gun's spray cone and faces it."""
+    visible, half hidden, drawn at random), each from a random point of the apex ball of radius rho.
+    Returns the verdicts and whether each leaf's centre is in the gun's spray cone and faces it."""
     occ, leaves, tree = leaves_of(mesh, samples)
     frames = np.array([gun_frame(aim - a) for a, aim in zip(apexes, aims)])
     n_leaves = len(leaves.radius)
     key = np.repeat(np.arange(len(apexes)), n_leaves)
     leaf = np.tile(np.arange(n_leaves), len(apexes))
     caps = np.tile(np.asarray(cap, dtype=float), (len(apexes), 1))
-    state = certify(occ, leaves, apexes, frames, caps, key, leaf)
+    state = certify(occ, leaves, apexes, np.full(len(apexes), rho), frames, caps, key, leaf)
     sure = np.flatnonzero(state != UNCERTAIN)
     ids = tree.sample_id[leaf[sure]]  # (m, L), padding n
     pair = np.repeat(sure, ids.shape[1])
     sid = ids.reshape(-1)
     real = sid < samples.count
     pair, sid = pair[real], sid[real]
-    facing = np.einsum("ij,ij->i", apexes[key[pair]] - samples.points_mm[sid], samples.normals[sid]) > 0
+    facing = np.einsum("ij,ij->i", apexes[key[pair]] - samples.points_mm[sid], samples.normals[sid]) > rho
     pair, sid = pair[facing], sid[facing]  # the engine asks only about painted (facing) samples
     pick = []
     for verdict in (VISIBLE, HIDDEN):  # up to max_segments / 2 of each verdict (the exact test is slow)
@@ -81,7 +81,10 @@ def check_against_exact(mesh, samples, apexes, aims, cap=(0.9, 0.6), max_segment
         pick.append(at if len(at) <= max_segments // 2 else np.random.default_rng(0).choice(at, max_segments // 2, replace=False))
     pick = np.concatenate(pick)
     pair, sid = pair[pick], sid[pick]
-    blocked = exact_blocked(mesh.vertices, mesh.faces, apexes[key[pair]], samples.points_mm[sid])
+    rng = np.random.default_rng(1)
+    offset = rng.normal(size=(len(pair), 3))
+    offset *= (rho * rng.uniform(0, 1, len(pair)) ** (1 / 3) / np.linalg.norm(offset, axis=1))[:, None]
+    blocked = exact_blocked(mesh.vertices, mesh.faces, apexes[key[pair]] + offset, samples.points_mm[sid])
     wrong = (state[pair] == VISIBLE) & blocked | (state[pair] == HIDDEN) & ~blocked
     assert not wrong.any(), f"{wrong.sum()} of {len(pair)} certified segments contradict the exact test"
     g = np.einsum("ni,nij->nj", leaves.center[leaf] - apexes[key], frames[key])
@@ -160,12 +163,13 @@ def _apexes_around(mesh, rng, count):
     return apex, aim
 
 
+@pytest.mark.parametrize("rho", [0.0, 15.0], ids=["point", "ball"])
 @pytest.mark.parametrize("build", [_plate_over_floor, _wall_beside_a_sheet], ids=["plate", "wall"])
-def test_certificates_agree_with_exact_segments(build):
+def test_certificates_agree_with_exact_segments(build, rho):
     mesh = build()
     samples = sample_surface(mesh, 12.0)
     apex, aim = _apexes_around(mesh, np.random.default_rng(7), 40)
-    state, in_cone = check_against_exact(mesh, samples, apex, aim)
+    state, in_cone = check_against_exact(mesh, samples, apex, aim, rho=rho)
     counts = np.bincount(state[in_cone], minlength=4)
     assert counts[VISIBLE] > 0.3 * in_cone.sum() and counts[HIDDEN] > 0.01 * in_cone.sum(), counts
 
