@@ -774,13 +774,18 @@ def unoccludable_faces(
     norm = np.linalg.norm(normal, axis=1)
     ok = norm > 0
     normal = normal / np.where(ok, norm, 1.0)[:, None]
+    limit = HULL_TOLERANCE * size + 1e-9
+    offset = (tri[:, 0] * normal).sum(axis=1)
+    # a few hull vertices first (extreme along 26 directions): most faces of a non-convex part fail there
+    dirs = np.array([[i, j, k] for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if i or j or k], float)
+    probe = hull[np.unique(np.argmax(hull @ dirs.T, axis=0))]
+    cand = np.flatnonzero(ok & ((probe @ normal.T).max(axis=0) - offset <= limit))
     out = np.zeros(len(tri), dtype=bool)
     step = max(1, chunk * 256 // max(len(hull), 1))
-    for a in range(0, len(tri), step):
-        n = normal[a : a + step]
-        height = hull @ n.T - (tri[a : a + step, 0] * n).sum(axis=1)  # (h, c)
-        out[a : a + step] = height.max(axis=0) <= HULL_TOLERANCE * size + 1e-9
-    return out & ok
+    for a in range(0, len(cand), step):
+        c = cand[a : a + step]
+        out[c] = (hull @ normal[c].T).max(axis=0) - offset[c] <= limit  # (h, c) heights over the planes
+    return out
 
 
 # --------------------------------------------------------------------------------------------------
@@ -793,6 +798,15 @@ def _cone_tans(gun: GunModel) -> tuple[float, float, bool]:
     scale = (1.0 + CONE_MARGIN) / gun.standoff_mm
     elliptic = isinstance(gun, (EllipticalBetaGun, ParabolicGun))
     return gun.half_width_mm * scale, gun.half_length_mm * scale, elliptic
+
+
+def _first_of_each(code: np.ndarray, n1: int) -> np.ndarray:
+    """Indices of one occurrence of each distinct value of code (flat (row, sample) codes of one block,
+    repeating across its poses), by marking samples in a table of n1 entries (no sort)."""
+    mark = np.full(n1, -1, dtype=np.int64)
+    sample = code % n1
+    mark[sample] = np.arange(len(code))
+    return np.flatnonzero(mark[sample] == np.arange(len(code)))
 
 
 class _Engine:
@@ -859,6 +873,7 @@ class _Engine:
         self.occ_base = 0
         self.rows_table = self.row_index = self.ray_state = None
         self.pending, self.pending_count = [], 0  # uncertain pairs of the chunk (`_occlude`)
+        self.requests = []  # their key-pose rays: flat (key ordinal - occ_base, sample) codes, first, second
         if self.pieces is not None:
             lv = self.tree.levels[-1]
             self.leaves = leaves_on_pieces(self.pieces, lv.center.T, lv.radius, lv.normal.T, lv.cos_spread,
@@ -1071,15 +1086,28 @@ class _Engine:
         resolved at the end of the chunk (`_resolve_pending`)."""
         poses, width = cone.shape
         L = self.tree.leaf_size
-        state = self.rows_table[self.row_index[first_pose:first_pose + poses][:, None], leaves[None, :]]
+        index = self.row_index[first_pose:first_pose + poses]
+        if index[0] == index[-1]:  # one block (groups follow blocks): one row of states for every pose
+            state = self.rows_table[index[0], leaves]
+            if (state == VISIBLE).all():
+                return
+            cone3 = cone.reshape(poses, len(leaves), L)
+            hidden = np.flatnonzero(state == HIDDEN)
+            if len(hidden):
+                cone3[:, hidden] = False
+            unsure_leaf = np.flatnonzero(state == UNCERTAIN)
+            if len(unsure_leaf) == 0:
+                return
+            unsure = (np.arange(poses)[:, None] * len(leaves) + unsure_leaf[None, :]).reshape(-1)
+        else:
+            state = self.rows_table[index[:, None], leaves[None, :]].reshape(-1)
+            hidden = np.flatnonzero(state == HIDDEN)
+            if len(hidden):
+                cone.reshape(-1, L)[hidden] = False
+            unsure = np.flatnonzero(state == UNCERTAIN)
+            if len(unsure) == 0:
+                return
         cone3 = cone.reshape(-1, L)
-        flat = state.reshape(-1)
-        hidden = np.flatnonzero(flat == HIDDEN)
-        if len(hidden):
-            cone3[hidden] = False
-        unsure = np.flatnonzero(flat == UNCERTAIN)
-        if len(unsure) == 0:
-            return
         lc = unsure % len(leaves)
         sub = np.flatnonzero((cone3[unsure] & self.needs_ray[self.tree.sample_id[leaves[lc]]]).reshape(-1))
         if len(sub) == 0:
@@ -1089,9 +1117,19 @@ class _Engine:
         cone.reshape(-1)[at] = False
         row = entry // len(leaves)
         col = at - row * width
-        block = res.reshape(4, -1)
-        self.pending.append((first_pose + row, self.tree.sample_flat[cols[col]], block[:, at]))
+        pose = first_pose + row
+        sid = self.tree.sample_flat[cols[col]]
+        self.pending.append((pose, sid, res.reshape(4, -1)[:, at]))
         self.pending_count += len(at)
+        # the key-pose rays these pairs need, once per (block, sample): the first key pose for every pose but
+        # a block's second key pose itself, the second for every pose but the first
+        base = self.occ_base
+        n1 = self.samples.count + 1
+        for mask, ords in ((~self.at1[pose], self.ord0), (~self.at0[pose], self.ord1)):
+            code = (ords[pose[mask]] - base) * n1 + sid[mask]
+            if len(code) and index[0] == index[-1]:  # one block: its codes repeat only across its poses
+                code = np.unique(code) if len(code) < 4096 else code[_first_of_each(code, n1)]
+            self.requests.append(np.unique(code) if index[0] != index[-1] else code)
 
     def _resolve_pending(self) -> None:
         """Deposit the pending (pose, sample) pairs that are visible: the key poses' verdicts from the
@@ -1103,15 +1141,18 @@ class _Engine:
         pose = np.concatenate([p[0] for p in self.pending])
         sid = np.concatenate([p[1] for p in self.pending])
         xyhg = np.concatenate([p[2] for p in self.pending], axis=1)
-        self.pending, self.pending_count = [], 0
+        requests = self.requests
+        self.pending, self.pending_count, self.requests = [], 0, []
+        n1 = self.ray_state.shape[1]
+        flat = self.ray_state.reshape(-1)
+        for code in (np.concatenate(requests[0::2]), np.concatenate(requests[1::2])):  # first, then second keys
+            code = code[flat[code] == 0]  # a block's second key pose is the next block's first
+            if len(code):
+                flat[code] = np.where(self._cast(self.keys[code // n1 + self.occ_base], code % n1), VISIBLE, HIDDEN)
+        base = self.occ_base
+        v0 = flat[(self.ord0[pose] - base) * n1 + sid] != HIDDEN  # unknown only where not asked: at1 rows
+        v1 = flat[(self.ord1[pose] - base) * n1 + sid] != HIDDEN
         at0, at1 = self.at0[pose], self.at1[pose]
-        ask0, ask1 = np.flatnonzero(~at1), np.flatnonzero(~at0)
-        seen = self._key_states(np.concatenate([self.ord0[pose[ask0]], self.ord1[pose[ask1]]]) - self.occ_base,
-                                np.concatenate([sid[ask0], sid[ask1]]))
-        v0 = np.ones(len(pose), dtype=bool)
-        v1 = np.ones(len(pose), dtype=bool)
-        v0[ask0] = seen[:len(ask0)]
-        v1[ask1] = seen[len(ask0):]
         keep = np.where(at0, v0, np.where(at1, v1, v0 & v1))
         split = np.flatnonzero(~at0 & ~at1 & (v0 != v1))
         if len(split):
@@ -1120,19 +1161,6 @@ class _Engine:
         if len(use):
             x, y, h, g = xyhg[:, use]
             self.film += np.bincount(sid[use], weights=self._rate_scaled(x, y, h, g), minlength=len(self.film))
-
-    def _key_states(self, ordinal: np.ndarray, sid: np.ndarray) -> np.ndarray:
-        """Visibility (bool) of samples sid from the key poses of chunk ordinals `ordinal`, by rays, each
-        (key pose, sample) cast once per chunk (one ray batch per call)."""
-        state = self.ray_state[ordinal, sid]
-        unknown = np.flatnonzero(state == 0)
-        if len(unknown):
-            n1 = self.ray_state.shape[1]
-            codes, inverse = np.unique(ordinal[unknown] * n1 + sid[unknown], return_inverse=True)
-            v = np.where(self._cast(self.keys[codes // n1 + self.occ_base], codes % n1), VISIBLE, HIDDEN)
-            self.ray_state.reshape(-1)[codes] = v
-            state[unknown] = v[inverse]
-        return state == VISIBLE
 
     def _prepare_occlusion(self, pairs: list) -> None:
         """Per chunk of groups: certificates (opl.visibility) for every (block, leaf) its groups' leaves

@@ -703,12 +703,12 @@ def _other_tests(occ: Occluders, piece: Terrain, a_pt, rho, c, r):
     if len(rest):
         a, l, r, rho, a_pt, c = a[rest], l[rest], r[rest], rho[rest], a_pt[rest], c[rest]
         t0, t1 = _slab_interval(a, l, rho, r, lo, hi)
-        p0, p1, rad = _capsule(piece, a_pt, rho, c, r, t0, t1, occ.tol_mm)
-        clear[rest] = _capsule_outside(piece.outer, p0, p1, rad)
+        p0, p1, r0, r1 = _capsule(piece, a_pt, rho, c, r, t0, t1, occ.tol_mm)
+        clear[rest] = _capsule_outside(piece.outer, p0, p1, r0, r1)
         across = ((a - rho > hi) & (l + r < lo)) | ((a + rho < lo) & (l - r > hi))
         k = np.flatnonzero(across)
         if len(k):
-            blocks[rest[k]] = _capsule_inside(piece.core, p0[k], p1[k], rad[k])
+            blocks[rest[k]] = _capsule_inside(piece.core, p0[k], p1[k], r0[k], r1[k])
     return clear, blocks
 
 
@@ -717,32 +717,33 @@ def _band_inside(occ: Occluders, piece: Terrain, a_pt, rho, c, r):
     into the core, so that wherever a segment is over D but not over the core it is above the piece."""
     eps = SLAB_MARGIN_MM + occ.tol_mm
     t0, t1 = _slab_interval(a_pt @ piece.axis, c @ piece.axis, rho, r, -math.inf, piece.band_hi + eps)
-    p0, p1, rad = _capsule(piece, a_pt, rho, c, r, t0, t1, occ.tol_mm)
-    return (t0 > t1) | _capsule_inside(piece.core, p0, p1, rad)
+    p0, p1, r0, r1 = _capsule(piece, a_pt, rho, c, r, t0, t1, occ.tol_mm)
+    return (t0 > t1) | _capsule_inside(piece.core, p0, p1, r0, r1)
 
 
 def _capsule(piece: Terrain, a_pt, rho, c, r, t0, t1, tol):
-    """End points (N, 2) in the piece's frame and radius (N,) of a 2D capsule holding the projections of
-    the points at t in [t0, t1] of every segment from the ball (a_pt, rho) to the ball (c, r): within
-    (1 - t) rho + t r of the axis point a_pt + t (c - a_pt)."""
+    """End points (N, 2) in the piece's frame and radii (N,) of a 2D tapered capsule (the hull of two
+    discs) holding the projections of the points at t in [t0, t1] of every segment from the ball (a_pt,
+    rho) to the ball (c, r): within (1 - t) rho + t r of the axis point a_pt + t (c - a_pt)."""
     p0 = (a_pt + t0[:, None] * (c - a_pt)) @ piece.frame.T
     p1 = (a_pt + t1[:, None] * (c - a_pt)) @ piece.frame.T
     t0, t1 = np.clip(t0, 0.0, 1.0), np.clip(t1, 0.0, 1.0)
-    return p0, p1, np.maximum((1 - t0) * rho + t0 * r, (1 - t1) * rho + t1 * r) + tol
+    return p0, p1, (1 - t0) * rho + t0 * r + tol, (1 - t1) * rho + t1 * r + tol
 
 
-def _capsule_inside(planes, p0, p1, rad) -> np.ndarray:
-    """The capsules lie inside the convex polygon of half-planes (k, 3) (False if it has none)."""
+def _capsule_inside(planes, p0, p1, r0, r1) -> np.ndarray:
+    """The tapered capsules (discs p0, r0 and p1, r1 and their hull) lie inside the convex polygon of
+    half-planes (k, 3) (False if it has none)."""
     if len(planes) == 0:
         return np.zeros(len(p0), dtype=bool)
-    lim = planes[:, 2][None, :] - rad[:, None]
-    return ((p0 @ planes[:, :2].T <= lim) & (p1 @ planes[:, :2].T <= lim)).all(axis=1)
+    n, off = planes[:, :2].T, planes[:, 2][None, :]
+    return ((p0 @ n <= off - r0[:, None]) & (p1 @ n <= off - r1[:, None])).all(axis=1)
 
 
-def _capsule_outside(planes, p0, p1, rad) -> np.ndarray:
-    """The capsules lie beyond one edge line of the convex polygon of half-planes (k, 3)."""
-    lim = planes[:, 2][None, :] + rad[:, None]
-    return ((p0 @ planes[:, :2].T >= lim) & (p1 @ planes[:, :2].T >= lim)).any(axis=1)
+def _capsule_outside(planes, p0, p1, r0, r1) -> np.ndarray:
+    """The tapered capsules lie beyond one edge line of the convex polygon of half-planes (k, 3)."""
+    n, off = planes[:, :2].T, planes[:, 2][None, :]
+    return ((p0 @ n >= off + r0[:, None]) & (p1 @ n >= off + r1[:, None])).any(axis=1)
 
 
 def _slab_interval(a, l, rho, r, lo, hi):
