@@ -44,36 +44,40 @@ about _BATCH_PAIRS pairs (cache-sized) adds its film per column, then per sample
 
 Occlusion. A sample on a face whose plane has the whole occluding mesh on or behind it (a face on the
 convex hull) cannot be occluded: the open segment from a gun in front of the plane lies strictly in front
-of it. That removes every ray on flat and convex parts. For the other samples visibility is decided at
-key poses at most `occlusion_step_mm` of tool motion apart (half the footprint's short semi-axis by
-default) within a painted run: a sample visible (hidden) from both key poses around a pose is taken as
-visible (hidden) from it, and where the two disagree (a shadow edge passes) the pose itself is cast (a
-key pose uses its own verdict). The only approximation is a shadow that crosses a sample and leaves again
-between two key poses; measured against a ray for every (pose, sample): identical film on the tests'
-plate scene, 1e-8 of the peak film on the bench's seat.
+of it. That removes every ray on flat and convex parts. For the other samples visibility is decided per
+block of poses, from one key pose to the next, key poses being at most `occlusion_step_mm` of tool motion
+apart (half the footprint's short semi-axis by default) within a painted run; with an occluder the culling
+groups are whole blocks.
 
-A key pose's verdict on a leaf of samples comes from a certificate where one holds (`opl.visibility`:
-the occluder cut into terrain pieces, graphs over a plane; the segments to a leaf on a piece are clear of
-it if every face of the piece they may meet faces the gun and their part inside the piece's slab stays
-over its convex inner region; other pieces are passed by on one side of their slab or beside it, or
-crossed from one side to the other, which hides the leaf), else from rays. Per chunk of groups the
-engine certifies every (key pose, leaf) its groups may ask about (`certify`, vectorised), keeps a table
-of row states (a key pose's own certificate; a block's where both its key poses agree) and each pose's
-row in it; a batch gathers its (pose, leaf) states in one indexing, clears the hidden ones' columns of
-the dense cone mask (before the deposition law) and takes the uncertain ones sample by sample: key
-verdicts from the certificate or from one Embree occlusion query per (key pose, sample) per chunk, and
-a ray from the pose itself where the two keys disagree. Segments are cast with Embree's occlusion query
-with a segment length, shortened by RAY_END_MARGIN_MM (`embreex`, the binding that
-`trimesh.ray.ray_pyembree` wraps); measured with tools/bench_coating.py (200 k segments on the seat):
-Embree 2.9-6.0 M rays/s, trimesh `intersects_first` plus the hit distance 1.3-2.5 M rays/s, PyBullet
-`rayTestBatch` 0.22-0.32 M rays/s (16383 rays a call at most), agreeing on all but 5e-6 of the segments
-(grazing ones). So Embree is the default and PyBullet the fallback without embreex.
+First a certificate (`opl.visibility`) for each (block, leaf) the chunk's groups may ask about, for every
+segment from a point of the ball holding the block's apexes to a sample of the leaf: the occluder is cut
+into terrain pieces (graphs over a plane); a piece under the leaf does not block if every face of it the
+segments may meet faces the gun and their part inside its slab stays over its convex inner region, and
+another piece is passed on one side of its slab or beside it, or crossed from one side to the other,
+which hides the leaf. A certified (block, leaf) is visible (hidden) from every pose of the block, exactly;
+a batch reads its states in one indexing and clears the hidden columns of the dense cone mask before the
+deposition law. The hits of uncertain (block, leaf) pairs wait for the end of the chunk, with the key-pose
+rays they need asked once per (block, sample); then one batch of Embree rays at the first key poses, one
+at the second ones (a block's second is the next block's first, so those are known), and the key poses'
+verdicts decide: a key pose its own, another pose visible (hidden) if both key poses see (do not see) the
+sample, and where they disagree (a shadow edge passes) a ray from the pose itself. The only approximation
+left is a shadow that crosses a sample and leaves again between two key poses of an uncertain block;
+measured against a ray for every (pose, sample): identical film on the tests' plate scene, 1e-8 of the
+peak film on the bench's seat.
 
-Speed (tools/bench_coating.py --repeat 5, CPU time, 2-core machine, one BLAS thread, against a loop
-over the same quadrature poses that calls `deposition_rate` for every sample, plus an Embree ray per
-painted pair with occlusion): panel 0.074 s without occlusion and with (no rays: every face is on the
-hull); seat 0.101 s without (4.2 M candidates, 1.5 M painted), 0.22 s with (37 k rays instead of 0.42 M:
-the certificates decide 87 % of what key poses are asked).
+Segments are cast with Embree's occlusion query with a segment length, shortened by RAY_END_MARGIN_MM
+(`embreex`, the binding that `trimesh.ray.ray_pyembree` wraps); measured with tools/bench_coating.py (200 k
+segments on the seat): Embree 2.9-6.0 M rays/s, trimesh `intersects_first` plus the hit distance 1.3-2.5 M
+rays/s, PyBullet `rayTestBatch` 0.22-0.32 M rays/s (16383 rays a call at most), agreeing on all but 5e-6
+of the segments (grazing ones). So Embree is the default and PyBullet the fallback without embreex.
+
+Speed (tools/bench_coating.py --repeat 5, CPU time, 2-core machine, one BLAS thread, against a loop over
+the same quadrature poses that calls `deposition_rate` for every sample, plus an Embree ray per painted
+pair with occlusion): panel 0.070 s, 33x without occlusion and 35x with (no rays: every face is on the
+hull); seat 0.101 s, 22x without (4.2 M candidates, 1.5 M painted), 0.20 s, 12x with: 41 k (block, leaf)
+certificates (27 k visible, 9 k hidden; 30 ms), 40 k rays instead of 0.42 M, the terrain pieces (14 ms),
+the convex hull (3 ms) and Embree's scene (5 ms). Against a loop over the 250 Hz execution record's poses:
+440x on the panel, 250x / 125x on the seat.
 """
 
 from __future__ import annotations
@@ -460,14 +464,24 @@ def _log_rotation(r: np.ndarray) -> np.ndarray:
 
 
 def _exp_rotation(v: np.ndarray) -> np.ndarray:
-    """Rotation matrices (k, 3, 3) of rotation vectors (k, 3): I + sin(t)/t V + (1 - cos(t))/t^2 V^2."""
-    t = np.linalg.norm(v, axis=1)
+    """Rotation matrices (k, 3, 3) of rotation vectors (k, 3): I + sin(t)/t V + (1 - cos(t))/t^2 V^2, written
+    out by components (V^2 = v v^T - t^2 I)."""
+    t = np.sqrt((v * v).sum(axis=1))
     a = np.sinc(t / np.pi)  # sin(t) / t
     b = 0.5 * np.sinc(t / (2 * np.pi)) ** 2  # (1 - cos(t)) / t^2 = 2 sin(t/2)^2 / t^2
-    k = np.zeros((len(v), 3, 3))
-    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
-    k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
-    return np.eye(3) + a[:, None, None] * k + b[:, None, None] * np.matmul(k, k)
+    x, y, z = v[:, 0], v[:, 1], v[:, 2]
+    bx, by, bz = b * x, b * y, b * z
+    out = np.empty((len(v), 3, 3))
+    out[:, 0, 0] = 1.0 - (by * y + bz * z)
+    out[:, 1, 1] = 1.0 - (bx * x + bz * z)
+    out[:, 2, 2] = 1.0 - (bx * x + by * y)
+    out[:, 0, 1] = bx * y - a * z
+    out[:, 1, 0] = bx * y + a * z
+    out[:, 0, 2] = bx * z + a * y
+    out[:, 2, 0] = bx * z - a * y
+    out[:, 1, 2] = by * z - a * x
+    out[:, 2, 1] = by * z + a * x
+    return out
 
 
 # --------------------------------------------------------------------------------------------------
@@ -1322,6 +1336,9 @@ def simulate_coating(
     engine = _Engine(gun, samples, quad, occluder, unoccludable, stride, max_floats, done_poses, pieces, sample_face)
     top = len(engine.tree.levels[0].radius)
     group_chunk = max(1, min(1024, engine.max_pairs // (engine.tree.leaf_size * top * BRANCHING)))
+    if occluder is not None:  # a chunk's tables hold a byte per (key pose, sample): at most max_floats bytes
+        keys_per_group = -(-engine.group_size // stride) + 1
+        group_chunk = max(1, min(group_chunk, int(max_floats) // (keys_per_group * (samples.count + 1))))
     cuts = None if done_poses is None else np.searchsorted(engine.group_stop, done_poses, side="right")
     try:
         snaps = engine.run(progress, group_chunk, cuts)

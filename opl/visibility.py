@@ -1,5 +1,5 @@
-"""Exact visibility certificates for the film engine's occlusion (`opl.coating`): which (key pose, leaf of
-samples) pairs are certainly visible or certainly hidden without casting a ray. Units: mm.
+"""Exact visibility certificates for the film engine's occlusion (`opl.coating`): which (apex ball, leaf
+of samples) pairs are certainly visible or certainly hidden without casting a ray. Units: mm.
 
 The occluder mesh is cut into *terrain pieces*: connected sets of faces that are the graph of a continuous
 height function eta over a plane P (axis m): every face has n . m >= MIN_AXIS_COS, the mesh is manifold
@@ -7,30 +7,36 @@ and consistently wound, the projection onto P is a local homeomorphism (the proj
 inner vertex add up to 2 pi, around each boundary vertex to less) and the piece has a single boundary loop
 whose projection is a simple polygon, so the projection is one-to-one onto the polygon's inside D. Each
 piece keeps its slab lo <= m . x <= hi and a convex polygon K inside D (the convex hull of D shrunk by
-the largest distance from a boundary edge to the hull's boundary, and checked to lie in D). Faces that
-fit no piece are *loose*. Faces are grouped in clusters of CLUSTER_SIZE (one piece each) with bounding
-spheres and normal cones.
+the largest distance from a boundary edge to the hull's boundary, and checked to lie in D), with cheap
+forms of at most 8 edges around the hull (outer) and inside K (core). Each piece is described twice: over
+the axis with the thinnest slab (for segments ending elsewhere) and over the one with the most convex D
+(for segments ending on it). Faces that fit no piece are *loose*. Faces are grouped in clusters of
+CLUSTER_SIZE (one piece each) with bounding spheres and normal cones.
 
-For a point A and a segment A -> s, let phi = m . x - eta(x) along the part of the segment over D. The
-certificates, for the segments from a key apex A to the samples of one leaf (a ball c, r), are:
+For a segment from a point a of the apex ball (centre, rho) to a sample s, let phi = m . x - eta(x) along
+the part of the segment over D. The certificates, for every such segment to the samples of one leaf (a
+ball c, r), are:
 
 - Terrain (s on piece S): phi is continuous where the segment is over D, zero at s, and positive just
-  before s when s faces A. The segment can cross S downwards (phi + to -) only through a face that faces
-  A and upwards only through one that faces away. If every face of S that may meet the segment faces A,
-  and the part of the segment inside S's slab lies over K (convex, so the segment never leaves D there),
-  then phi cannot change sign before s: S does not block. (A crossing down would need a crossing up to
-  come back to phi > 0 at s.)
-- Other piece Q, clear: A and the whole leaf ball on the same side of Q's slab; or the part of the
+  before s when s faces a. The segment can cross S downwards (phi + to -) only through a face that faces
+  a and upwards only through one that faces away. If every face of S that may meet the segment faces the
+  whole apex ball, and the part of the segment no higher than the highest face reaching outside the core
+  stays over the core (convex, so the segment never leaves D there; no such face when D is convex), then
+  phi cannot change sign before s: S does not block. (A crossing down would need a crossing up to come
+  back to phi > 0 at s.)
+- Other piece Q, clear: the apex ball and the leaf ball on the same side of Q's slab; or the part of the
   segments inside the slab projects outside D's hull.
-- Other piece Q, blocks: A and the leaf ball on opposite sides of Q's slab (by SLAB_MARGIN_MM) and the
-  part of the segments inside the slab projects into K: phi changes sign over D, so the segment crosses
-  Q at least SLAB_MARGIN_MM before s (more than the rays' RAY_END_MARGIN_MM).
-- Any cluster: clear if its sphere misses the cone from A around the leaf ball.
+- Other piece Q, blocks: the two balls on opposite sides of Q's slab (by SLAB_MARGIN_MM) and the part of
+  the segments inside the slab projects into the core: phi changes sign over D, so the segment crosses Q
+  at least SLAB_MARGIN_MM before s (more than the rays' RAY_END_MARGIN_MM).
+- Any cluster: clear if its sphere, grown by rho, misses the cone from the ball's centre around the leaf
+  ball (a segment from the ball runs within rho of its parallel from the centre).
 
-A pair is visible if its own piece's terrain test holds and every other piece or cluster in the key's fan
-(the pyramid from A over the leaves asked about) is clear; hidden if some piece blocks; else uncertain,
-and the engine casts rays. Every test is conservative (margins of TOLERANCE x the part's size), so a
-certificate never contradicts an exact ray; float32 ray casters differ only on grazing segments.
+A pair is visible if its own piece's terrain test holds and every other piece or cluster in the row's fan
+(the pyramid from the apex over the leaves asked about, within a cap of directions) is clear; hidden if
+some piece blocks; else uncertain, and the engine casts rays. Every test is conservative (margins of
+TOLERANCE x the part's size), so a certificate never contradicts an exact ray; float32 ray casters differ
+only on grazing segments. The tests check the verdicts against exact float64 segment tests.
 """
 
 from __future__ import annotations
