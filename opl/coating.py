@@ -814,15 +814,6 @@ def _cone_tans(gun: GunModel) -> tuple[float, float, bool]:
     return gun.half_width_mm * scale, gun.half_length_mm * scale, elliptic
 
 
-def _first_of_each(code: np.ndarray, n1: int) -> np.ndarray:
-    """Indices of one occurrence of each distinct value of code (flat (row, sample) codes of one block,
-    repeating across its poses), by marking samples in a table of n1 entries (no sort)."""
-    mark = np.full(n1, -1, dtype=np.int64)
-    sample = code % n1
-    mark[sample] = np.arange(len(code))
-    return np.flatnonzero(mark[sample] == np.arange(len(code)))
-
-
 class _Engine:
     """One run of the film integral; see the module docstring. Arrays are component-major where the hot
     loops use them: apex (3, m), frame entries (9, m) with f[3 i + j] = frames[:, i, j]."""
@@ -1032,12 +1023,15 @@ class _Engine:
             cone = (np.abs(x) <= h) & (np.abs(y) <= h)
         cone &= h > 1e-9 * self.row_scale[2]
         cone &= g > 0
-        if self.occluder is not None:
-            self._occlude(first_pose, leaves, cols, cone, res)
+        pending = self._occlude(first_pose, leaves, cols, cone) if self.occluder is not None else None
         hit = np.flatnonzero(cone)
         if len(hit) == 0:
             return
         rate = self._rate_scaled(x.reshape(-1)[hit], y.reshape(-1)[hit], h.reshape(-1)[hit], g.reshape(-1)[hit])
+        if pending is not None:  # their deposits wait for the key poses' verdicts (`_resolve_pending`)
+            at = np.searchsorted(hit, pending)
+            self.pending[-1] += (rate[at],)
+            rate[at] = 0.0
         col = hit % width
         self.film[tree.sample_flat[cols]] += np.bincount(col, weights=rate, minlength=width)
 
@@ -1092,12 +1086,12 @@ class _Engine:
         self.rays += len(pose)
         return ~self.occluder.blocked(self.quad.apex_mm[pose], self.samples.points_mm[sid])
 
-    def _occlude(self, first_pose: int, leaves: np.ndarray, cols: np.ndarray, cone: np.ndarray, res) -> None:
+    def _occlude(self, first_pose: int, leaves: np.ndarray, cols: np.ndarray, cone: np.ndarray):
         """Apply occlusion to the dense (poses, columns) mask `cone` of one batch, in place (module
         docstring): each (pose, leaf) takes the chunk's row state (a key pose its own certificate, another
         pose its block's: both key poses certify it visible, or hidden); the hits of uncertain ones that
-        need a ray leave the mask for `pending` (pose, sample, leaf and the product's four values),
-        resolved at the end of the chunk (`_resolve_pending`)."""
+        need a ray go to `pending` (pose, sample; `_deposit` adds their rates), resolved at the end of the
+        chunk (`_resolve_pending`), and their flat indices into (poses, width) (sorted) are returned."""
         poses, width = cone.shape
         L = self.tree.leaf_size
         index = self.row_index[first_pose:first_pose + poses]
@@ -1123,27 +1117,32 @@ class _Engine:
                 return
         cone3 = cone.reshape(-1, L)
         lc = unsure % len(leaves)
-        sub = np.flatnonzero((cone3[unsure] & self.needs_ray[self.tree.sample_id[leaves[lc]]]).reshape(-1))
+        need = cone3[unsure] & self.needs_ray[self.tree.sample_id[leaves[lc]]]  # (entries, L)
+        sub = np.flatnonzero(need.reshape(-1))
         if len(sub) == 0:
             return
         entry = unsure[sub // L]
         at = entry * L + sub % L  # flat index into (poses, width)
-        cone.reshape(-1)[at] = False
         row = entry // len(leaves)
         col = at - row * width
         pose = first_pose + row
-        sid = self.tree.sample_flat[cols[col]]
-        self.pending.append((pose, sid, res.reshape(4, -1)[:, at]))
+        self.pending.append((pose, self.tree.sample_flat[cols[col]]))
         self.pending_count += len(at)
         # the key-pose rays these pairs need, once per (block, sample): the first key pose for every pose but
         # a block's second key pose itself, the second for every pose but the first
         base = self.occ_base
         n1 = self.samples.count + 1
+        if index[0] == index[-1]:  # one block: per sample, any pose of the block that needs each key pose
+            need = need.reshape(poses, -1, L)
+            ids = self.tree.sample_id[leaves[unsure_leaf]]
+            p = np.arange(first_pose, first_pose + poses)
+            for rows, o in ((~self.at1[p], self.ord0[first_pose]), (~self.at0[p], self.ord1[first_pose])):
+                self.requests.append((o - base) * n1 + ids[need[rows].any(axis=0)])
+            return at
+        sid = self.pending[-1][1]
         for mask, ords in ((~self.at1[pose], self.ord0), (~self.at0[pose], self.ord1)):
-            code = (ords[pose[mask]] - base) * n1 + sid[mask]
-            if len(code) and index[0] == index[-1]:  # one block: its codes repeat only across its poses
-                code = np.unique(code) if len(code) < 4096 else code[_first_of_each(code, n1)]
-            self.requests.append(np.unique(code) if index[0] != index[-1] else code)
+            self.requests.append(np.unique((ords[pose[mask]] - base) * n1 + sid[mask]))
+        return at
 
     def _resolve_pending(self) -> None:
         """Deposit the pending (pose, sample) pairs that are visible: the key poses' verdicts from the
@@ -1154,7 +1153,7 @@ class _Engine:
             return
         pose = np.concatenate([p[0] for p in self.pending])
         sid = np.concatenate([p[1] for p in self.pending])
-        xyhg = np.concatenate([p[2] for p in self.pending], axis=1)
+        rate = np.concatenate([p[2] for p in self.pending])
         requests = self.requests
         self.pending, self.pending_count, self.requests = [], 0, []
         n1 = self.ray_state.shape[1]
@@ -1173,8 +1172,7 @@ class _Engine:
             keep[split] = self._cast(pose[split], sid[split])
         use = np.flatnonzero(keep)
         if len(use):
-            x, y, h, g = xyhg[:, use]
-            self.film += np.bincount(sid[use], weights=self._rate_scaled(x, y, h, g), minlength=len(self.film))
+            self.film += np.bincount(sid[use], weights=rate[use], minlength=len(self.film))
 
     def _prepare_occlusion(self, pairs: list) -> None:
         """Per chunk of groups: certificates (opl.visibility) for every (block, leaf) its groups' leaves

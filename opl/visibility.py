@@ -69,6 +69,11 @@ SLAB_MARGIN_MM = 0.1
 #: A key's fan holds only leaves whose radius is at most this x their depth in the gun frame (wider
 #: leaves stay uncertain).
 FAN_RADIUS_RATIO = 0.25
+#: Work bounds: a fan with more pieces or loose clusters than these is left to rays, and so is a pair
+#: that would need more than MAX_CLUSTER_TESTS cluster tests against one piece.
+MAX_FAN_PIECES = 8
+MAX_FAN_LOOSE = 8
+MAX_CLUSTER_TESTS = 32
 #: Relative tolerance (x the occluder's size) of every geometric test.
 TOLERANCE = 1e-9
 
@@ -584,6 +589,13 @@ def certify(occ: Occluders, leaves: Leaves, apex: np.ndarray, rho: np.ndarray, f
     slot = fan_row * width + piece_of
     count = np.bincount(slot, minlength=len(rows) * width).reshape(len(rows), width)
     back = np.bincount(slot, weights=~front, minlength=len(rows) * width).reshape(len(rows), width) > 0
+    # rows whose fan holds too much to be worth certifying stay uncertain (rays are cheaper there)
+    busy = ((count[:, :n_pieces] > 0).sum(axis=1) > MAX_FAN_PIECES) | (count[:, n_pieces] > MAX_FAN_LOOSE)
+    if busy.any():
+        sel = np.flatnonzero(~busy[row_of_pair])
+        keep, key, leaf, c, r, a_pt, rh, row_of_pair = (v[sel] for v in (keep, key, leaf, c, r, a_pt, rh, row_of_pair))
+        if len(keep) == 0:
+            return state
     back_entry = np.flatnonzero(~front)
     csr = _csr(slot, np.arange(len(cl)), len(rows) * width), _csr(slot[back_entry], back_entry, len(rows) * width)
     spheres = _entry_spheres(occ, apex[rows][fan_row], rho[rows][fan_row], cl)
@@ -803,12 +815,16 @@ def _bundle_misses(csr, spheres, width, row_of_pair, a_pt, c, r, tests, candidat
     sin_b = np.minimum(r / np.maximum(d, 1e-300), 1.0)
     cos_b = np.sqrt(1.0 - sin_b * sin_b)
     for pairs, q, back_only in tests:
-        pairs = pairs[candidate[pairs]]
+        pairs = pairs[candidate[pairs] & ok[pairs]]
         if len(pairs) == 0:
             continue
         offsets, entries = csr[1] if back_only else csr[0]
         at = row_of_pair[pairs] * width + q
         start, count = offsets[at], offsets[at + 1] - offsets[at]
+        many = count > MAX_CLUSTER_TESTS  # too many clusters to test: uncertain
+        if many.any():
+            ok[pairs[many]] = False
+            pairs, start, count = pairs[~many], start[~many], count[~many]
         pair = np.repeat(pairs, count)
         e = entries[np.repeat(start - np.cumsum(count) + count, count) + np.arange(int(count.sum()))]
         we, ue = w[e], u[pair]
