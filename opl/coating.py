@@ -73,11 +73,12 @@ of the segments (grazing ones). So Embree is the default and PyBullet the fallba
 
 Speed (tools/bench_coating.py --repeat 5, CPU time, 2-core machine, one BLAS thread, against a loop over
 the same quadrature poses that calls `deposition_rate` for every sample, plus an Embree ray per painted
-pair with occlusion): panel 0.070 s, 33x without occlusion and 35x with (no rays: every face is on the
-hull); seat 0.101 s, 22x without (4.2 M candidates, 1.5 M painted), 0.20 s, 12x with: 41 k (block, leaf)
-certificates (27 k visible, 9 k hidden; 30 ms), 40 k rays instead of 0.42 M, the terrain pieces (14 ms),
-the convex hull (3 ms) and Embree's scene (5 ms). Against a loop over the 250 Hz execution record's poses:
-440x on the panel, 250x / 125x on the seat.
+pair with occlusion; the loops are timed once, so the ratios move by 10 % between runs): panel 0.072 s,
+32-33x without occlusion and 35-38x with (no rays: every face is on the hull); seat 0.101 s, 22-25x
+without (4.2 M candidates, 1.5 M painted), 0.19 s, 12-13x with: 41 k (block, leaf) certificates (27 k
+visible, 9 k hidden; 26 ms), 41 k rays instead of 0.42 M, the terrain pieces (14 ms), the convex hull
+(3 ms) and Embree's scene (5 ms). Against a loop over the 250 Hz execution record's poses: 410x on the
+panel, 230x / 120x on the seat.
 """
 
 from __future__ import annotations
