@@ -184,6 +184,12 @@ def snapshot_times(times_s: np.ndarray, frames: int) -> np.ndarray:
     return np.linspace(times_s[0], times_s[-1], frames + 1) if len(times_s) else np.zeros(1)
 
 
+def import_stages() -> None:
+    """Import the modules of every stage (the robot's are imported when first used)."""
+    from .robot import collision, execution, kinematics, timing  # noqa: F401
+    from . import outputs, plots, render  # noqa: F401
+
+
 def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FILM_FRAMES,
               helper: Helper | None = None, on_stage=None) -> RunResult:
     """Plan, time, execute and coat the scene's part (module docstring). helper: an `opl.workers.Helper`

@@ -71,9 +71,10 @@ def run(args) -> int:
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError(f"--out {out_dir}: exists and is not a folder")
     from ..outputs import EarlyFiles
-    from ..pipeline import robot_for
+    from ..pipeline import import_stages, robot_for
     from ..workers import Helper
 
+    import_stages()  # first, so that the helper inherits the modules instead of importing them again
     with Helper.start() as helper:  # the second core: forked now, before any Embree or PyBullet state
         early = EarlyFiles(out_dir, helper, robot_for(scene))  # CSVs the helper writes while the run goes on
         try:
