@@ -1363,25 +1363,37 @@ def simulate_coating(
     )
 
 
-def split_record(record: SprayRecord, pieces: int) -> list[SprayRecord]:
-    """The record cut into up to `pieces` consecutive records of about equal gun-on time, each cut at a
-    sample that starts a gun-off interval (the cut sample ends one piece and starts the next). The
-    pieces' quadratures are the record's own, split by painted run, so their films add up to the whole
-    record's (up to which poses are occlusion key poses; a piece starts its own keys)."""
-    t, on = record.times_s, record.gun_on
-    if pieces < 2 or len(t) < 3:
-        return [record]
+def record_cuts(times_s: np.ndarray, gun_on: np.ndarray, shares) -> list[int]:
+    """For each share (in (0, 1), increasing) of the gun-on time, the index of the sample nearest it that
+    starts a gun-off interval inside the record; strictly increasing (a share whose sample is taken
+    already is skipped), empty where the gun is never off inside the record."""
+    t, on = np.asarray(times_s, dtype=float), np.asarray(gun_on, dtype=bool)
+    if len(t) < 3:
+        return []
     sprayed = np.concatenate([[0.0], np.cumsum(np.where(on[:-1], np.diff(t), 0.0))])  # gun-on time up to i
-    total = sprayed[-1]
     off = np.flatnonzero(~on[:-1])  # samples i whose interval [t_i, t_i+1] is gun-off
+    off = off[(off > 0) & (off < len(t) - 1)]
     cuts: list[int] = []
-    for k in range(1, pieces):
-        if len(off) == 0 or total <= 0:
-            break
-        i = int(off[np.argmin(np.abs(sprayed[off] - total * k / pieces))])
-        if 0 < i < len(t) - 1 and (not cuts or i > cuts[-1]):
+    if len(off) == 0 or sprayed[-1] <= 0:
+        return cuts
+    for share in shares:
+        i = int(off[np.argmin(np.abs(sprayed[off] - share * sprayed[-1]))])
+        if not cuts or i > cuts[-1]:
             cuts.append(i)
-    bounds = [0, *cuts, len(t) - 1]
+    return cuts
+
+
+def split_record(record: SprayRecord, pieces: int = 2, shares=None) -> list[SprayRecord]:
+    """The record cut into consecutive records at `record_cuts` (default shares: `pieces` of about equal
+    gun-on time); the cut sample ends one piece and starts the next. The pieces' quadratures are the
+    record's own, split by painted run, so their films add up to the whole record's (up to which poses
+    are occlusion key poses; a piece starts its own keys)."""
+    if shares is None:
+        shares = [k / pieces for k in range(1, pieces)]
+    t, on = record.times_s, record.gun_on
+    bounds = [0, *record_cuts(t, on, shares), len(t) - 1]
+    if len(bounds) == 2:
+        return [record]
     return [SprayRecord(t[a:b + 1], record.apex_mm[a:b + 1], record.frames[a:b + 1], on[a:b + 1])
             for a, b in zip(bounds[:-1], bounds[1:])]
 

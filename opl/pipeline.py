@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .coating import CoatingMap, SprayRecord, coating_sum, simulate_coating
+from .coating import CoatingMap, SprayRecord, coating_sum, record_cuts, simulate_coating, split_record
 from .errors import ConfigError, KinematicsError, TimingError
 from .planner import Clearance, Plan, PatchOrder, build_toolpath, plan
 from .raster import surface_tree
@@ -129,25 +129,6 @@ def resequence_by_time(robot, plan_: Plan) -> Plan:
 FIRST_PIECE_SHARE = 0.6
 
 
-def coating_cut(times_s: np.ndarray, gun_on: np.ndarray, share: float = FIRST_PIECE_SHARE) -> int | None:
-    """The index of the sample, starting a gun-off interval inside the record, nearest `share` of the
-    gun-on time (the first piece ends there and the second starts there); None where there is none."""
-    t, on = np.asarray(times_s, dtype=float), np.asarray(gun_on, dtype=bool)
-    if len(t) < 3:
-        return None
-    sprayed = np.concatenate([[0.0], np.cumsum(np.where(on[:-1], np.diff(t), 0.0))])  # gun-on time up to i
-    off = np.flatnonzero(~on[:-1])
-    off = off[(off > 0) & (off < len(t) - 1)]
-    if len(off) == 0 or sprayed[-1] <= 0:
-        return None
-    return int(off[np.argmin(np.abs(sprayed[off] - share * sprayed[-1]))])
-
-
-def _piece(record: SprayRecord, a: int, b: int) -> SprayRecord:
-    return SprayRecord(record.times_s[a:b + 1], record.apex_mm[a:b + 1], record.frames[a:b + 1],
-                       record.gun_on[a:b + 1])
-
-
 def _coat_piece(record: SprayRecord, gun, samples: SurfaceSamples, mesh, times: np.ndarray) -> CoatingMap:
     return simulate_coating(gun, samples, record, occluder_mesh=mesh, snapshot_times_s=times)
 
@@ -155,20 +136,20 @@ def _coat_piece(record: SprayRecord, gun, samples: SurfaceSamples, mesh, times: 
 def film_over_time(gun, samples: SurfaceSamples, record: SprayRecord, frames: int, progress, mesh,
                    helper: Helper | None = None, helper_samples=None, first=None) -> tuple[CoatingMap, FilmFrames]:
     """The final coating and cumulative film snapshots at `frames` + 1 evenly spaced times (from the
-    record's start to its end). The record is coated in two pieces (`coating_cut`), the first by the
-    helper where there is one, and summed. helper_samples: a Ref to the helper's copy of samples, if it
-    has one; first: the Task already coating the first piece (see `run_scene`)."""
-    t = record.times_s
-    times = snapshot_times(t, frames)
+    record's start to its end). The record is coated in two pieces (`opl.coating.split_record` at
+    FIRST_PIECE_SHARE), the first by the helper where there is one, and summed. helper_samples: a Ref to
+    the helper's copy of samples, if it has one; first: the Task already coating the first piece (see
+    `run_scene`)."""
+    times = snapshot_times(record.times_s, frames)
     helper = Helper() if helper is None else helper
-    cut = coating_cut(t, record.gun_on)
-    if cut is None:
+    pieces = split_record(record, shares=(FIRST_PIECE_SHARE,))
+    if len(pieces) == 1:
         coating = simulate_coating(gun, samples, record, occluder_mesh=mesh, snapshot_times_s=times, progress=progress)
     else:
         if first is None:
             there = samples if helper_samples is None else helper_samples
-            first = helper.submit(_coat_piece, _piece(record, 0, cut), gun, there, mesh, times)
-        last = _piece(record, cut, len(t) - 1)
+            first = helper.submit(_coat_piece, pieces[0], gun, there, mesh, times)
+        last = pieces[1]
         share = float(last.gun_on_time_s / max(record.gun_on_time_s, 1e-12))
         second = simulate_coating(gun, samples, last, occluder_mesh=mesh, snapshot_times_s=times,
                                   progress=lambda f: progress(f * share))
@@ -229,7 +210,7 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
     checked = helper.submit(check_collisions, robot, trajectory.time_s, trajectory.q, part_mesh=mesh,
                             stride=COLLISION_STRIDE)
     # the helper coats the first piece of the record as soon as the simulation has passed it
-    cut = coating_cut(trajectory.time_s, trajectory.gun_on)
+    cut = (record_cuts(trajectory.time_s, trajectory.gun_on, (FIRST_PIECE_SHARE,)) or [None])[0]
     first: list = []
     occluder = (np.asarray(mesh.vertices), np.asarray(mesh.faces))
 

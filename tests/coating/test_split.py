@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from opl.coating import SprayRecord, coating_sum, simulate_coating, split_record
+from opl.coating import SprayRecord, coating_sum, record_cuts, simulate_coating, split_record
 from opl.gun import GUN_PRESETS
 from opl.surface_samples import sample_surface
 
@@ -59,3 +59,13 @@ def test_films_of_the_pieces_add_up_to_the_whole(occlusion):
     np.testing.assert_allclose(summed.thickness_mm, whole.thickness_mm, rtol=0, atol=1e-9 * scale)
     np.testing.assert_allclose(summed.snapshots, whole.snapshots, rtol=0, atol=1e-9 * scale)
     assert summed.transfer_efficiency == pytest.approx(whole.transfer_efficiency, rel=1e-9)
+
+
+def test_cuts_at_given_shares_of_the_spray_time():
+    record = three_strokes()  # 2.5 s strokes, off for 1 s after each
+    t, on = record.times_s, record.gun_on
+    assert record_cuts(t, on, (1 / 3, 2 / 3)) == [200, 401]  # after the first and the second stroke
+    assert record_cuts(t, on, (0.6,)) == [401]  # 0.6 x 7.5 s = 4.5 s: nearer the end of the second
+    assert record_cuts(t, on, (0.2, 0.3)) == [200]  # both nearest the same sample: one cut
+    first, second = split_record(record, shares=(0.6,))
+    assert first.gun_on_time_s == pytest.approx(5.0) and second.gun_on_time_s == pytest.approx(2.5)
