@@ -54,9 +54,16 @@ class _Packer(pickle.Pickler):
 
     def persistent_id(self, obj):
         if type(obj) is np.ndarray and obj.nbytes >= BIG_ARRAY_BYTES and not obj.dtype.hasobject:
-            fd, path = tempfile.mkstemp(dir=self.folder, suffix=".bin")
-            with os.fdopen(fd, "wb") as fh:
-                np.ascontiguousarray(obj).tofile(fh)
+            try:
+                fd, path = tempfile.mkstemp(dir=self.folder, suffix=".bin")
+            except OSError:
+                return None  # no room or no folder: the array goes through the pipe instead
+            try:
+                with os.fdopen(fd, "wb") as fh:
+                    np.ascontiguousarray(obj).tofile(fh)
+            except OSError:  # a full /dev/shm (a container's is often 64 MB): through the pipe
+                os.unlink(path)
+                return None
             self.files.append(path)
             return ("array", path, obj.dtype.str, obj.shape)
         return None

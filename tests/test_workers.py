@@ -143,3 +143,25 @@ def test_start_removes_the_folders_of_dead_runs(tmp_path, monkeypatch):
         (d / "x.bin").write_bytes(b"0")
     workers._remove_stale_folders(str(tmp_path))
     assert not dead.exists() and live.exists() and other.exists()
+
+
+def test_big_arrays_go_through_the_pipe_when_shared_memory_is_full(tmp_path, monkeypatch):
+    """A full /dev/shm (a container's is often 64 MB) or a missing folder: the array is pickled inline."""
+    import errno
+
+    import opl.workers as workers
+
+    big = np.arange(BIG_ARRAY_BYTES // 8 + 5, dtype=float)
+
+    class Full:
+        def tofile(self, fh):
+            fh.write(b"partial")
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(workers.np, "ascontiguousarray", lambda a: Full())
+    data, files = workers._pack({"big": big}, str(tmp_path))
+    assert files == [] and os.listdir(tmp_path) == []
+    assert np.array_equal(workers._unpack(data)["big"], big)
+    monkeypatch.undo()
+    data, files = workers._pack(big, str(tmp_path / "gone"))
+    assert files == [] and np.array_equal(workers._unpack(data), big)
