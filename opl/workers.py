@@ -13,7 +13,8 @@ Rules that keep it safe and the results the same with or without it:
   and callers split the work into the same pieces whether a helper exists or not;
 - large values the pieces share (the part, its surface tree) are sent once with `share` and named by a
   `Ref` afterwards; the helper runs calls in the order they were submitted;
-- a helper that dies leaves its pieces to this process (`Helper.result`), so a run never fails for it.
+- big arrays (>= BIG_ARRAY_BYTES) cross as files in /dev/shm (through the pipe where it is full);
+- a helper that dies leaves its pieces to this process (`Task.result`), so a run never fails for it.
 """
 
 from __future__ import annotations
