@@ -11,12 +11,22 @@ import os
 import sys
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .atomic import atomic_open
 from .report import build_report
-from .workers import Helper
+from .workers import Helper, Ref
+
+if TYPE_CHECKING:
+    from .pipeline import FilmFrames
+
+#: What `opl.plots` imports when it draws: the helper imports it ahead of the plots (`EarlyFiles`).
+PLOT_IMPORTS = ("matplotlib.figure", "matplotlib.backends.backend_agg", "matplotlib.cm", "matplotlib.colors")
+
+_LOG_KEY = "run.execution"  # the helper's copy of the ExecutionLog
+_RECORDING_KEY = "run.recording"  # the helper's RecordingWriter
 
 #: Motion samples per second kept in the recording (the simulation runs at 250 Hz).
 RECORDING_RATE_HZ = 25.0
@@ -48,33 +58,50 @@ def vertex_film(samples, face_film: np.ndarray) -> np.ndarray:
     n = len(samples.vertices_mm)
     film = np.atleast_2d(face_film)
     weights = np.repeat(samples.areas_mm2, 3)
-    # (vertices x faces) incidence weighted by face area, rows normalised: one sparse product for all frames
+    # (vertices x faces) incidence weighted by face area, rows normalised; one sparse product per frame
+    # (on all frames at once, the transposed copies cost more than the products)
     m = csr_matrix((weights, (faces.ravel(), np.repeat(np.arange(len(faces)), 3))), shape=(n, len(faces)))
     total = np.asarray(m.sum(axis=1)).ravel()
-    return np.asarray((m @ film.T).T) / np.where(total > 0, total, 1.0)
+    m = csr_matrix(m.multiply((1.0 / np.where(total > 0, total, 1.0))[:, None]))
+    out = np.empty((len(film), n))
+    for i, frame in enumerate(film):
+        out[i] = m @ frame
+    return out
 
 
 def run_recording_data(result):
     """The `RecordingData` of an `opl run`: planned strokes by patch, unreachable strokes in red."""
-    plan = result.plan
-    strokes = plan.toolpath.strokes
+    return _run_recording(result.scene, result.robot, result.execution, result.samples, result.film_frames,
+                          plan_lines(result.plan, result.joint_path))
+
+
+def plan_lines(plan, joint_path) -> dict:
+    """What a run's recording takes from its plan (small, to send to the helper): the patch label per
+    part face, the faces to paint, the planned strokes with their patch ids, the unreachable strokes."""
     segs = plan.toolpath.segments
-    unreachable = sorted({u.segment_index for u in result.joint_path.unreachable_strokes})
+    unreachable = sorted({u.segment_index for u in joint_path.unreachable_strokes})
+    return dict(labels=np.asarray(plan.labels), paint_mask=np.asarray(plan.part.paint_mask),
+                planned_paths=tuple(s.positions_mm for s in plan.toolpath.strokes),
+                planned_path_patch=tuple(int(s.patch) for s in plan.toolpath.strokes),
+                unreachable_paths=tuple(segs[i].positions_mm for i in unreachable))
+
+
+def _run_recording(scene, robot, log, samples, film_frames, lines: dict):
     return recording_data(
-        result.scene, result.robot, result.execution, result.samples, result.film_frames,
-        face_patch=plan.labels[result.samples.source_face],
-        paint_faces=result.samples.mask_from_source_faces(plan.part.paint_mask),
-        planned_paths=tuple(s.positions_mm for s in strokes),
-        planned_path_patch=tuple(int(s.patch) for s in strokes),
-        unreachable_paths=tuple(segs[i].positions_mm for i in unreachable),
+        scene, robot, log, samples, film_frames,
+        face_patch=lines["labels"][samples.source_face],
+        paint_faces=samples.mask_from_source_faces(lines["paint_mask"]),
+        planned_paths=lines["planned_paths"], planned_path_patch=lines["planned_path_patch"],
+        unreachable_paths=lines["unreachable_paths"],
     )
 
 
 def recording_data(scene, robot, log, samples, film_frames, *, face_patch, planned_paths=(), planned_path_patch=(),
                    unreachable_paths=(), paint_faces=None):
-    """`RecordingData` for an executed program: the sample mesh with film frames, the gun, the robot's
-    links (at RECORDING_RATE_HZ), the paths and the time series; paint_faces (samples,) bool: the faces
-    the film statistics are taken over (those to paint; None: all)."""
+    """`RecordingData` for an executed program: the sample mesh with film frames (film_frames None: no
+    film yet, see `RecordingData.with_film`), the gun, the robot's links (at RECORDING_RATE_HZ), the paths
+    and the time series; paint_faces (samples,) bool: the faces the film statistics are taken over (those
+    to paint; None: all)."""
     from .recording_data import BoxShape, CylinderShape, LinkTrack, RecordingData
     from .robot.visuals import link_poses, link_visuals
 
@@ -101,9 +128,9 @@ def recording_data(scene, robot, log, samples, film_frames, *, face_patch, plann
         vertices_mm=samples.vertices_mm,
         faces=samples.faces,
         face_patch=np.asarray(face_patch, dtype=np.int64),
-        film_times_s=film_frames.times_s,
-        film_thickness_mm=vertex_film(samples, film_frames.thickness_mm),
-        face_film_mm=film_frames.thickness_mm,
+        film_times_s=None if film_frames is None else film_frames.times_s,
+        film_thickness_mm=None if film_frames is None else vertex_film(samples, film_frames.thickness_mm),
+        face_film_mm=None if film_frames is None else film_frames.thickness_mm,
         target_mm=scene.coating.target_mm,
         tolerance=scene.coating.tolerance,
         times_s=t[idx],
@@ -133,19 +160,25 @@ def film_picture(coating, scene):
     return film_views(s.vertices_mm, s.faces, coating.thickness_mm, scene.coating.target_mm, scene.coating.tolerance)
 
 
-def write_film_plots(scene, part, coating, out_dir: Path, views=None) -> dict[str, Path]:
+#: The plots of a run, in out_dir.
+PLOT_FILES = ("thickness_histogram.png", "film.png")
+
+
+def write_film_plots(scene, part, coating, out_dir: Path, views=None, paths: dict | None = None) -> dict[str, Path]:
     """The film-thickness histogram (faces to be painted) and a picture of the part coloured by film
-    (views: its panels from `film_picture`, if rendered already)."""
+    (views: its panels from `film_picture`, if rendered already); paths: {name: path} to write them to
+    instead of out_dir/name (PLOT_FILES). Returns {name: path written}."""
     from .plots import plot_part_film, plot_thickness_histogram
 
+    paths = {name: Path(out_dir) / name for name in PLOT_FILES} | dict(paths or {})
     samples = coating.samples
     mask = samples.mask_from_source_faces(part.paint_mask)
     target, tol = scene.coating.target_mm, scene.coating.tolerance
     return {
         "thickness_histogram.png": plot_thickness_histogram(
-            coating.thickness_mm[mask], samples.areas_mm2[mask], target, tol, out_dir / "thickness_histogram.png"),
+            coating.thickness_mm[mask], samples.areas_mm2[mask], target, tol, paths["thickness_histogram.png"]),
         "film.png": plot_part_film(samples.vertices_mm, samples.faces, coating.thickness_mm, target, tol,
-                                   out_dir / "film.png", title=f"{scene.name}: film thickness", views=views),
+                                   paths["film.png"], title=f"{scene.name}: film thickness", views=views),
     }
 
 
@@ -190,103 +223,191 @@ def _run_writers(writers, queue) -> None:
         os._exit(1)
 
 
-def _write_recording(data, path: Path) -> dict[str, Path]:
-    from .recording import write_recording
-
-    return {"recording.rrd": write_recording(data, path)}
-
-
 def _write_early(writer, tmp: Path, *args) -> Path:
     return writer(tmp, *args)
 
 
-class EarlyFiles:
-    """The CSVs a run can write before it ends: trajectory.csv once the motion is timed, executed.csv
-    once it is executed; the helper writes them in its idle stretches meanwhile. Each goes to a hidden
-    temporary file beside its target, renamed onto it by `commit` with the rest of the outputs, so a run
-    that fails leaves no new file (`discard`) and the earlier run's files stay. Call it as run_scene's
-    on_stage."""
+def _start_recording(tmp: Path, scene, robot, log, samples, lines: dict):
+    """In the helper: a `RecordingWriter` at tmp with everything of the run's recording but the film."""
+    from .recording import RecordingWriter
 
-    def __init__(self, out_dir: Path, helper: Helper, robot) -> None:
-        self.out_dir, self.helper, self.robot = Path(out_dir), helper, robot
-        self._tasks: dict[str, tuple] = {}
+    return RecordingWriter(tmp, _run_recording(scene, robot, log, samples, None, lines))
+
+
+def _finish_recording(writer, samples, times_s: np.ndarray, final_mm: np.ndarray, *pieces) -> Path:
+    """In the helper: add the film (`opl.pipeline.FilmFrames`; pieces: (F, n) snapshot arrays or CoatingMaps
+    with snapshots, the helper's own first piece) and close the file."""
+    from .pipeline import sum_snapshots
+
+    film = sum_snapshots(final_mm, [p if isinstance(p, np.ndarray) else p.snapshots for p in pieces])
+    path = writer.finish(times_s, vertex_film(samples, film), film)
+    with open(path, "rb") as fh:
+        os.fsync(fh.fileno())
+    return path
+
+
+def _discard_recording(writer) -> None:
+    writer.discard()
+
+
+class EarlyFiles:
+    """A run's outputs, each written to a hidden temporary file beside its target and renamed onto it by
+    `commit` once every one is written, so a run that fails leaves no new file (`discard`) and the earlier
+    run's files stay. Call it as run_scene's on_stage: the helper then writes what a run can write before it
+    ends, in its idle stretches: trajectory.csv once the motion is timed, executed.csv once it is executed,
+    and, with `recording`, recording.rrd's motion part once executed (its film is added by
+    `finish_recording`). The recording is started early only where a helper process runs (else
+    `write_outputs` writes it whole)."""
+
+    def __init__(self, out_dir: Path, helper: Helper, robot, scene=None, recording: bool = False) -> None:
+        self.out_dir, self.helper, self.robot, self.scene = Path(out_dir), helper, robot, scene
+        self.recording = recording and scene is not None and helper.parallel
+        self._seen: dict[str, object] = {}
+        self._pending: dict[str, tuple] = {}  # name: (Task writing it or None, temporary path)
+        self._recording_tmp: Path | None = None
+        # the outputs' libraries, imported by the helper at the end of the plan (`Helper.idle`), where this
+        # process fits the speeds and sequences the patches on its own
+        helper.warm(("rerun",) * self.recording + PLOT_IMPORTS)
+
+    def tmp(self, name: str) -> Path:
+        """The temporary path that output `name` is written to (hidden, with the name's suffix)."""
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        return self.out_dir / f".opl-{os.getpid()}-{name}"
+
+    def add(self, name: str, tmp: Path, task=None) -> None:
+        """Output `name` is (or, when `task` has run, will be) at tmp."""
+        self._pending[name] = (task, Path(tmp))
 
     def __call__(self, stage: str, value) -> None:
         from .robot.trajectory_csv import write_execution_csv, write_trajectory_csv
 
-        writer = {"trajectory": ("trajectory.csv", write_trajectory_csv),
-                  "execution": ("executed.csv", write_execution_csv)}.get(stage)
-        if writer is None:
-            return
-        name, write = writer
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        tmp = self.out_dir / f".{name}.{os.getpid()}.early.tmp"
-        self._tasks[name] = (self.helper.submit(_write_early, write, tmp, self.robot, value), tmp)
+        self._seen[stage] = value
+        if stage == "trajectory":
+            tmp = self.tmp("trajectory.csv")
+            self.add("trajectory.csv", tmp, self.helper.submit(_write_early, write_trajectory_csv, tmp, self.robot,
+                                                               value))
+        elif stage == "execution":
+            log = self.helper.share(_LOG_KEY, value)  # sent once, for the CSV and the recording
+            tmp = self.tmp("executed.csv")
+            self.add("executed.csv", tmp, self.helper.submit(_write_early, write_execution_csv, tmp, self.robot, log))
+            if self.recording and "plan" in self._seen and "kinematics" in self._seen:
+                from .pipeline import SAMPLES_KEY
+
+                self._recording_tmp = self.tmp("recording.rrd")
+                self.helper.share_call(_RECORDING_KEY, _start_recording, self._recording_tmp, self.scene,
+                                       self.robot, log, Ref(SAMPLES_KEY),
+                                       plan_lines(self._seen["plan"], self._seen["kinematics"]))
+
+    @property
+    def names(self) -> list[str]:
+        """The outputs written or being written, by name."""
+        return list(self._pending)
+
+    @property
+    def recording_started(self) -> bool:
+        return self._recording_tmp is not None
+
+    def finish_recording(self, film_frames: FilmFrames) -> None:
+        """Have the helper add the film to the recording started at the execution (`commit` waits)."""
+        from .pipeline import SAMPLES_KEY
+
+        pieces = [p.ref if getattr(p, "ref", None) is not None else p for p in film_frames.pieces]
+        if any(not isinstance(p, (np.ndarray, Ref)) for p in pieces):
+            pieces = [film_frames.thickness_mm]  # a piece only this process has: summed here
+        task = self.helper.submit(_finish_recording, Ref(_RECORDING_KEY), Ref(SAMPLES_KEY), film_frames.times_s,
+                                  film_frames.final_mm, *pieces)
+        self.add("recording.rrd", self._recording_tmp, task)
 
     def commit(self) -> dict[str, Path]:
         """Wait for the files and move them into place; returns {name: path}."""
+        for task, _tmp in self._pending.values():
+            if task is not None:
+                task.result()
         done = {}
-        for name, (task, tmp) in self._tasks.items():
-            task.result()
+        for name, (_task, tmp) in self._pending.items():
             os.replace(tmp, self.out_dir / name)
             done[name] = self.out_dir / name
-        self._tasks = {}
+        self._pending, self._recording_tmp = {}, None
         return done
 
     def discard(self) -> None:
-        for _name, (task, tmp) in self._tasks.items():
-            try:
-                task.result()
-            except Exception:  # noqa: BLE001 - the run's own error is the one to report
-                pass
-            Path(tmp).unlink(missing_ok=True)
-        self._tasks = {}
+        """Wait for the files being written and remove every temporary file."""
+        for _name, (task, tmp) in self._pending.items():
+            if task is not None and not task.take():  # one not started is not run at all
+                try:
+                    task.result()
+                except BaseException:  # noqa: BLE001 - the run's own error (or Ctrl-C, which the helper
+                    pass  # got too and sends back) is the one to report
+            tmp.unlink(missing_ok=True)
+        if self._recording_tmp is not None:
+            self.helper.drop(_RECORDING_KEY, _discard_recording)
+            self._recording_tmp.unlink(missing_ok=True)
+        self._pending, self._recording_tmp = {}, None
+
+
+def _write_recording_at(data, path: Path) -> Path:
+    from .recording import write_recording
+
+    return write_recording(data, path)
 
 
 def write_outputs(result, out_dir: Path, *, recording: bool = True, plots: bool = True,
                   helper: Helper | None = None, early: EarlyFiles | None = None) -> tuple[dict[str, Path], dict]:
-    """Write every output of a run into out_dir; returns ({name: path}, the report). helper: an
-    `opl.workers.Helper`; where it runs a process, that process draws the plots and writes the recording
-    (it has imported matplotlib and rerun meanwhile) while this one writes the CSVs; else a child forked
-    here draws the plots and writes two of the CSVs. early: the run's `EarlyFiles`, moved into place here."""
+    """Write every output of a run into out_dir; returns ({name: path}, the report). Every file goes to a
+    temporary name first and all are renamed into place at the end (`EarlyFiles`), so a failure leaves
+    none. helper: an `opl.workers.Helper`; where it runs a process, that process draws the plots and
+    writes the recording (it has imported matplotlib and rerun meanwhile) while this one writes the CSVs;
+    else a child forked here draws the plots and writes two of the CSVs. early: the run's `EarlyFiles`
+    (its files are committed with the rest)."""
     from .robot.trajectory_csv import write_execution_csv, write_trajectory_csv
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     robot = result.robot
-    if helper is not None and helper.parallel:
-        tasks = []
-        if plots:  # the film plots need the final film only, not the 61 snapshots; the picture is rendered here
-            tasks.append(helper.submit(write_film_plots, result.scene, result.plan.part,
-                                       replace(result.coating, snapshots=None), out_dir,
-                                       film_picture(result.coating, result.scene)))
-        if recording:
-            tasks.append(helper.submit(_write_recording, run_recording_data(result), out_dir / "recording.rrd"))
-        written = {"coating.csv": write_coating_csv(out_dir / "coating.csv", result.coating)}
-        if early is None:
-            written["trajectory.csv"] = write_trajectory_csv(out_dir / "trajectory.csv", robot, result.trajectory)
-            written["executed.csv"] = write_execution_csv(out_dir / "executed.csv", robot, result.execution)
+    parallel = helper is not None and helper.parallel
+    files = early if early is not None else EarlyFiles(out_dir, helper if parallel else Helper(), robot)
+    try:
+        if parallel:
+            if recording and files.recording_started:
+                files.finish_recording(result.film_frames)  # first: the helper's longest job
+            elif recording:
+                tmp = files.tmp("recording.rrd")
+                files.add("recording.rrd", tmp, helper.submit(_write_recording_at, run_recording_data(result), tmp))
+            if plots:  # the film plots need the final film only, not the snapshots; the picture is rendered here
+                paths = {name: files.tmp(name) for name in PLOT_FILES}
+                task = helper.submit(write_film_plots, result.scene, result.plan.part,
+                                     replace(result.coating, snapshots=None), out_dir,
+                                     film_picture(result.coating, result.scene), paths=paths)
+                for name, tmp in paths.items():
+                    files.add(name, tmp, task)
+            files.add("coating.csv", write_coating_csv(files.tmp("coating.csv"), result.coating))
+            if early is None:
+                files.add("trajectory.csv", write_trajectory_csv(files.tmp("trajectory.csv"), robot, result.trajectory))
+                files.add("executed.csv", write_execution_csv(files.tmp("executed.csv"), robot, result.execution))
         else:
-            written.update(early.commit())
-        for task in tasks:
-            written.update(task.result())
-    else:
-        if early is not None:
-            early.discard()  # written again below
-        # the child: the plots, coating.csv and trajectory.csv; here: executed.csv and the recording (about
-        # even on the chair); first, as the child's share is the longer one to start
-        child = [
-            lambda: {"trajectory.csv": write_trajectory_csv(out_dir / "trajectory.csv", robot, result.trajectory)},
-            lambda: {"coating.csv": write_coating_csv(out_dir / "coating.csv", result.coating)},
-        ]
-        if plots:
-            child.append(lambda: write_film_plots(result.scene, result.plan.part, result.coating, out_dir))
-        job = _ForkedWriters(child)
-        written = {"executed.csv": write_execution_csv(out_dir / "executed.csv", robot, result.execution)}
-        if recording:
-            written.update(_write_recording(run_recording_data(result), out_dir / "recording.rrd"))
-        written.update(job.join())
-    report = build_report(result)
-    report["outputs"] = sorted(list(written) + ["report.json"])
-    written["report.json"] = write_json(out_dir / "report.json", report)
-    return written, report
+            files.discard()  # a serial run's early files were not started: all are written below
+            tmp = {name: files.tmp(name) for name in ("trajectory.csv", "coating.csv", "executed.csv", "recording.rrd")}
+            # the child: the plots, coating.csv and trajectory.csv; here: executed.csv and the recording (about
+            # even on the chair); first, as the child's share is the longer one to start
+            child = [
+                lambda: {"trajectory.csv": write_trajectory_csv(tmp["trajectory.csv"], robot, result.trajectory)},
+                lambda: {"coating.csv": write_coating_csv(tmp["coating.csv"], result.coating)},
+            ]
+            if plots:
+                paths = {name: files.tmp(name) for name in PLOT_FILES}
+                child.append(lambda: write_film_plots(result.scene, result.plan.part, result.coating, out_dir,
+                                                      paths=paths))
+            job = _ForkedWriters(child)
+            written = {"executed.csv": write_execution_csv(tmp["executed.csv"], robot, result.execution)}
+            if recording:
+                written["recording.rrd"] = _write_recording_at(run_recording_data(result), tmp["recording.rrd"])
+            written.update(job.join())
+            for name, path in written.items():
+                files.add(name, path)
+        report = build_report(result)
+        report["outputs"] = sorted([*files.names, "report.json"])
+        files.add("report.json", write_json(files.tmp("report.json"), report))
+        return files.commit(), report
+    except BaseException:
+        files.discard()
+        raise

@@ -6,7 +6,8 @@ returns a `RunResult` holding every stage's value; nothing is written here (see 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,11 @@ from .workers import Helper, Ref
 
 #: Film snapshots kept for the recording's timeline (the film is also exact at the end).
 FILM_FRAMES = 60
+#: The helper's copy of the run's SurfaceSamples (`Helper.keep`), for calls to name by Ref(SAMPLES_KEY).
+SAMPLES_KEY = "run.samples"
+#: The first piece of the run's film (a CoatingMap with its snapshots), kept where it was coated.
+FIRST_FILM_KEY = "run.first_film"
+
 #: Collision checks every this many trajectory samples (250 Hz -> 50 checks per second).
 COLLISION_STRIDE = 5
 SHIPPED_URDF = Path(__file__).resolve().parent.parent / "robots" / "irb52" / "irb52.urdf"
@@ -29,10 +35,29 @@ SHIPPED_URDF = Path(__file__).resolve().parent.parent / "robots" / "irb52" / "ir
 
 @dataclass(frozen=True)
 class FilmFrames:
-    """The film over time: times_s (F,) and thickness_mm (F, n_samples), cumulative."""
+    """The film over time: times_s (F,) and `thickness_mm` (F, n_samples), cumulative, its last frame
+    final_mm (n_samples,), the film of the whole record. It is the sum of the snapshots of the record's
+    pieces (`opl.coating.split_record`), each an (F, n_samples) array or a Task of a CoatingMap with
+    snapshots (a piece the helper coated and keeps), added when first asked for: a run's recording, written
+    by the helper, adds them there instead (`sum_snapshots`)."""
 
     times_s: np.ndarray
-    thickness_mm: np.ndarray
+    final_mm: np.ndarray
+    pieces: tuple = ()
+
+    @cached_property
+    def thickness_mm(self) -> np.ndarray:
+        return sum_snapshots(self.final_mm, [p if isinstance(p, np.ndarray) else p.result().snapshots
+                                             for p in self.pieces])
+
+
+def sum_snapshots(final_mm: np.ndarray, pieces) -> np.ndarray:
+    """(F, n) film frames: the pieces' (F, n) snapshots added in order, the last frame set to final_mm."""
+    snaps = np.add(pieces[0], pieces[1]) if len(pieces) > 1 else np.array(pieces[0], dtype=float)
+    for p in pieces[2:]:
+        snaps += p
+    snaps[-1] = final_mm
+    return snaps
 
 
 @dataclass(frozen=True)
@@ -133,31 +158,35 @@ def _coat_piece(record: SprayRecord, gun, samples: SurfaceSamples, mesh, times: 
     return simulate_coating(gun, samples, record, occluder_mesh=mesh, snapshot_times_s=times)
 
 
+def _without_snapshots(coating: CoatingMap) -> CoatingMap:
+    return replace(coating, snapshots=None)
+
+
 def film_over_time(gun, samples: SurfaceSamples, record: SprayRecord, frames: int, progress, mesh,
                    helper: Helper | None = None, helper_samples=None, first=None) -> tuple[CoatingMap, FilmFrames]:
-    """The final coating and cumulative film snapshots at `frames` + 1 evenly spaced times (from the
-    record's start to its end). The record is coated in two pieces (`opl.coating.split_record` at
-    FIRST_PIECE_SHARE), the first by the helper where there is one, and summed. helper_samples: a Ref to
-    the helper's copy of samples, if it has one; first: the Task already coating the first piece (see
-    `run_scene`)."""
+    """The final coating (without snapshots) and the cumulative film frames at `frames` + 1 evenly spaced
+    times (from the record's start to its end). The record is coated in two pieces (`opl.coating.split_record`
+    at FIRST_PIECE_SHARE), the first by the helper where there is one, and summed. helper_samples: a Ref to
+    the helper's copy of samples, if it has one; first: the first piece, where the helper coats it already
+    (see `run_scene`): (a Task of its CoatingMap with snapshots, a Task of it without)."""
     times = snapshot_times(record.times_s, frames)
     helper = Helper() if helper is None else helper
     pieces = split_record(record, shares=(FIRST_PIECE_SHARE,))
     if len(pieces) == 1:
         coating = simulate_coating(gun, samples, record, occluder_mesh=mesh, snapshot_times_s=times, progress=progress)
-    else:
-        if first is None:
-            there = samples if helper_samples is None else helper_samples
-            first = helper.submit(_coat_piece, pieces[0], gun, there, mesh, times)
-        last = pieces[1]
-        share = float(last.gun_on_time_s / max(record.gun_on_time_s, 1e-12))
-        second = simulate_coating(gun, samples, last, occluder_mesh=mesh, snapshot_times_s=times,
-                                  progress=lambda f: progress(f * share))
-        coating = coating_sum([first.result(), second])
+        progress(1.0)
+        return _without_snapshots(coating), FilmFrames(times, coating.thickness_mm, (coating.snapshots,))
+    if first is None:
+        there = samples if helper_samples is None else helper_samples
+        whole = helper.submit(_coat_piece, pieces[0], gun, there, mesh, times)
+        first = (whole, whole)
+    last = pieces[1]
+    share = float(last.gun_on_time_s / max(record.gun_on_time_s, 1e-12))
+    second = simulate_coating(gun, samples, last, occluder_mesh=mesh, snapshot_times_s=times,
+                              progress=lambda f: progress(f * share))
+    coating = coating_sum([_without_snapshots(first[1].result()), _without_snapshots(second)])
     progress(1.0)
-    snaps = coating.snapshots.copy()
-    snaps[-1] = coating.thickness_mm  # the last snapshot is the whole record
-    return coating, FilmFrames(times, snaps)
+    return coating, FilmFrames(times, coating.thickness_mm, (first[0], second.snapshots))
 
 
 def snapshot_times(times_s: np.ndarray, frames: int) -> np.ndarray:
@@ -175,8 +204,9 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
               helper: Helper | None = None, on_stage=None) -> RunResult:
     """Plan, time, execute and coat the scene's part (module docstring). helper: an `opl.workers.Helper`
     that takes a share of the work on the second core (the result is the same with or without one).
-    on_stage: called as on_stage("trajectory", JointTrajectory) and on_stage("execution", ExecutionLog)
-    as soon as each is ready (`opl.outputs.EarlyFiles` starts writing their CSVs then)."""
+    on_stage: called as on_stage("plan", Plan), on_stage("kinematics", JointPath), on_stage("trajectory",
+    JointTrajectory) and on_stage("execution", ExecutionLog) as soon as each is ready (`opl.outputs.EarlyFiles`
+    starts writing outputs then)."""
     on_stage = (lambda name, value: None) if on_stage is None else on_stage
     helper = Helper() if helper is None else helper
     from .robot.collision import SelfClearance, check_collisions
@@ -186,7 +216,6 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
 
     clock = StageClock()
     robot = robot_for(scene)
-    helper.warm()  # the outputs' imports, in the first stretch the helper has nothing else to do
     with stage("plan", clock, show_progress) as progress:
         if scene.planning.sequencing_cost == "time":  # order by distance first, then by robot time
             planned = resequence_by_time(robot, plan(scene.with_planning(sequencing_cost="distance"),
@@ -196,12 +225,14 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
         progress(1.0)
     mesh = planned.part.mesh
     # the film's samples, while this process solves and times the robot's motion
+    on_stage("plan", planned)
     helper.idle()
-    samples_task = helper.keep("run.samples", sample_surface, mesh, max_edge_for_gun(scene.gun))
+    samples_task = helper.keep(SAMPLES_KEY, sample_surface, mesh, max_edge_for_gun(scene.gun))
     with stage("kinematics", clock, show_progress) as progress:
         with SelfClearance(robot) as arm:  # strokes on branches where the arm keeps clear of itself
             joint_path = solve_toolpath(robot, planned.toolpath, self_clear=arm.clear)
         progress(1.0)
+    on_stage("kinematics", joint_path)
     with stage("timing", clock, show_progress) as progress:
         trajectory = time_joint_path(robot, joint_path, part_mesh=mesh, helper=helper)
         progress(1.0)
@@ -214,9 +245,10 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
     first: list = []
     occluder = (np.asarray(mesh.vertices), np.asarray(mesh.faces))
 
-    def coat_first(partial) -> None:
-        first.append(helper.submit(_coat_piece, SprayRecord.from_execution_log(partial), scene.gun,
-                                   Ref("run.samples"), occluder, snapshot_times(trajectory.time_s, film_frames)))
+    def coat_first(partial) -> None:  # kept where it is coated; this process fetches its film without snapshots
+        whole = helper.keep(FIRST_FILM_KEY, _coat_piece, SprayRecord.from_execution_log(partial), scene.gun,
+                            Ref(SAMPLES_KEY), occluder, snapshot_times(trajectory.time_s, film_frames))
+        first.append((whole, helper.submit(_without_snapshots, Ref(FIRST_FILM_KEY))))
 
     with stage("execution", clock, show_progress) as progress:
         log = execute(robot, trajectory, part_mesh=mesh, checkpoint=None if cut is None else (cut, coat_first))
@@ -229,7 +261,7 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
         samples = samples_task.result()
         record = SprayRecord.from_execution_log(log)
         coating, frames = film_over_time(scene.gun, samples, record, film_frames, progress, occluder, helper,
-                                         helper_samples=Ref("run.samples"), first=first[0] if first else None)
+                                         helper_samples=Ref(SAMPLES_KEY), first=first[0] if first else None)
     clock.processes = 2 if helper.parallel else 1
     return RunResult(scene, planned, robot, joint_path, trajectory, collisions, log, samples, coating, frames, clock)
 

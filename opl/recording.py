@@ -39,7 +39,7 @@ import rerun.blueprint as rrb
 
 from .atomic import atomic_path
 from .errors import ConfigError, GeometryError
-from .plots import film_rgba
+from .plots import FilmColors
 from .recording_data import BoxShape, CylinderShape, LinkTrack, RecordingData, _unit_quats  # noqa: F401 (re-exported)
 
 TIMELINE = "sim_time"
@@ -113,7 +113,9 @@ def film_statistics(thickness_mm: np.ndarray, weights: np.ndarray, target_mm: fl
     if total <= 0:
         raise GeometryError("film statistics: the part has zero area")
     mean = th @ w / total
-    within = (np.abs(th / target_mm - 1.0) <= tolerance) @ w / total
+    # frame by frame: on the whole (F, n) block the temporaries (and the bool matrix made float for the
+    # product) cost 0.2 s on the chair's 61 x 100k faces
+    within = np.array([np.dot(np.abs(row / target_mm - 1.0) <= tolerance, w) for row in th]) / total
     return mean, within
 
 
@@ -155,24 +157,31 @@ def _time(t: np.ndarray) -> rr.TimeColumn:
     return rr.TimeColumn(TIMELINE, duration=np.asarray(t, dtype=float))
 
 
-def log_part(rec: rr.RecordingStream, data: RecordingData, max_film_frames: int = DEFAULT_MAX_FILM_FRAMES):
-    """The part mesh (static geometry) and the film as timed vertex colours; returns the frame count."""
+def log_part(rec: rr.RecordingStream, data: RecordingData) -> None:
+    """The part mesh, static geometry (its film colours: `log_film`)."""
     v, f = data.vertices_mm, data.faces
     rec.log(
         "world/part",
         rr.Mesh3D(vertex_positions=v, triangle_indices=f, vertex_normals=_vertex_normals(v, f)),
         static=True,
     )
+
+
+def log_film(rec: rr.RecordingStream, data: RecordingData, max_film_frames: int = DEFAULT_MAX_FILM_FRAMES) -> int:
+    """The film as the part's timed vertex colours, and its statistics; returns the frame count."""
+    if not data.has_film:
+        raise ConfigError("the recording's data has no film to log (RecordingData.with_film)")
     idx = frame_indices(len(data.film_times_s), max_film_frames)
-    n = len(v)
+    n = len(data.vertices_mm)
     colors = np.empty((len(idx), n), dtype=np.uint32)
+    film_colors = FilmColors(data.target_mm, data.tolerance)
     for row, i in enumerate(idx):
-        colors[row] = pack_rgba(film_rgba(data.film_thickness_mm[i], data.target_mm, data.tolerance))
-    rec.send_columns(
-        "world/part",
-        indexes=[_time(data.film_times_s[idx])],
-        columns=rr.Mesh3D.columns(vertex_colors=colors.reshape(-1)).partition(np.full(len(idx), n)),
-    )
+        film_colors(data.film_thickness_mm[i], out=colors[row])
+    # the batch itself, not Mesh3D.columns, which first cuts it into one-colour rows (0.1-0.3 s on the chair)
+    column = rr.components.ColorBatch(colors.reshape(-1)).described(rr.Mesh3D.descriptor_vertex_colors())
+    rec.send_columns("world/part", indexes=[_time(data.film_times_s[idx])],
+                     columns=[column.partition(np.full(len(idx), n))])
+    log_film_plots(rec, data)
     return len(idx)
 
 
@@ -326,7 +335,7 @@ def _scope(data: RecordingData) -> str:
 
 
 def log_plots(rec: rr.RecordingStream, data: RecordingData) -> None:
-    """Gun on/off, tool speed, joint positions and film statistics as time series under plots/.
+    """Gun on/off, tool speed and joint positions as time series under plots/ (the film's: `log_film_plots`).
 
     Each series is named with its unit, as its plot shows it in the legend and on hover.
     """
@@ -338,6 +347,10 @@ def log_plots(rec: rr.RecordingStream, data: RecordingData) -> None:
     _scalars(rec, "plots/gun/speed_mm_s", t, data.tool_speed_mm_s, "tool speed (mm/s)")
     for j, name in enumerate(data.joint_names):
         _scalars(rec, f"plots/joints/{name}_rad", t, data.joint_positions_rad[:, j], f"{name} (rad)")
+
+
+def log_film_plots(rec: rr.RecordingStream, data: RecordingData) -> None:
+    """The film's mean thickness, the target and the area within tolerance, at the film frame times."""
     mean, within = _film_series(data)
     ft = data.film_times_s
     scope = _scope(data)
@@ -430,38 +443,74 @@ def blueprint(data: RecordingData | None = None) -> rrb.Blueprint:
     )
 
 
-def log_recording(
-    rec: rr.RecordingStream, data: RecordingData, max_film_frames: int = DEFAULT_MAX_FILM_FRAMES
-) -> int:
-    """Log all of `data` through `rec`; returns the number of film frames logged."""
+def log_motion(rec: rr.RecordingStream, data: RecordingData) -> None:
+    """Log all of `data` but its film: the part, patches, paths, gun, robot links and motion plots."""
     rec.send_recording_name(data.name)
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    frames = log_part(rec, data, max_film_frames)
+    log_part(rec, data)
     log_patches(rec, data)
     log_paths(rec, data)
     log_gun(rec, data)
     log_links(rec, data)
     log_plots(rec, data)
-    return frames
+
+
+def log_recording(
+    rec: rr.RecordingStream, data: RecordingData, max_film_frames: int = DEFAULT_MAX_FILM_FRAMES
+) -> int:
+    """Log all of `data` through `rec`; returns the number of film frames logged."""
+    log_motion(rec, data)
+    return log_film(rec, data, max_film_frames)
+
+
+class RecordingWriter:
+    """A recording written in two steps: everything but the film when made (a run can do that as soon as
+    its motion is executed), the film by `finish`. It streams into `path` as it goes, so `path` should be
+    a temporary file that the caller renames when `finish` returns (`write_recording` does both);
+    `discard` stops it and removes the file. The blueprint (a 3D view beside the plots) is stored in the
+    file as the default layout."""
+
+    def __init__(self, path: str | os.PathLike, data: RecordingData,
+                 max_film_frames: int = DEFAULT_MAX_FILM_FRAMES) -> None:
+        frame_indices(1, max_film_frames)  # check the parameter before any output
+        self.path, self.data, self.max_film_frames = Path(path), data, max_film_frames
+        self._rec = rr.RecordingStream("opl")
+        try:
+            self._rec.save(self.path, default_blueprint=blueprint(data))
+            log_motion(self._rec, data)
+        except BaseException:
+            self.discard()
+            raise
+
+    def finish(self, film_times_s=None, film_thickness_mm=None, face_film_mm=None) -> Path:
+        """Log the film (the data's own where none is given; see `RecordingData`), close the file and
+        return its path; on failure the file is removed."""
+        try:
+            data = self.data if film_times_s is None else self.data.with_film(film_times_s, film_thickness_mm,
+                                                                              face_film_mm)
+            log_film(self._rec, data, self.max_film_frames)
+            self._rec.flush()
+        except BaseException:
+            self.discard()
+            raise
+        self._rec.disconnect()  # closes the file and writes its footer
+        return self.path
+
+    def discard(self) -> None:
+        self._rec.disconnect()
+        self.path.unlink(missing_ok=True)
 
 
 def write_recording(
     data: RecordingData, path: str | os.PathLike, *, max_film_frames: int = DEFAULT_MAX_FILM_FRAMES
 ) -> Path:
-    """Write `data` as a rerun recording at `path` (usually `recording.rrd`), atomically; returns the path.
-
-    The blueprint (a 3D view beside the plots) is stored in the file as the default layout.
-    """
+    """Write `data` as a rerun recording at `path` (usually `recording.rrd`), atomically; returns the path."""
     path = Path(path)
     if path.suffix != ".rrd":
         raise ConfigError(f"{path}: a rerun recording must end in .rrd")
+    if not data.has_film:
+        raise ConfigError(f"{path}: the recording's data has no film")
     frame_indices(len(data.film_times_s), max_film_frames)  # check the parameter before any output
     with atomic_path(path) as tmp:
-        rec = rr.RecordingStream("opl")
-        try:
-            rec.save(tmp, default_blueprint=blueprint(data))
-            log_recording(rec, data, max_film_frames)
-            rec.flush()
-        finally:
-            rec.disconnect()  # closes the file (and writes its footer) on success and on failure
+        RecordingWriter(tmp, data, max_film_frames).finish()
     return path

@@ -4,7 +4,7 @@ without importing rerun (the helper process that writes the file has it loaded a
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -88,7 +88,7 @@ class LinkTrack:
         object.__setattr__(self, "quaternions_xyzw", np.asarray(self.quaternions_xyzw, dtype=float))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class RecordingData:
     """Everything a recording shows. n vertices, f faces, F film frames, k motion samples.
 
@@ -96,7 +96,8 @@ class RecordingData:
       vertices_mm (n, 3) float; faces (f, 3) int vertex indices; face_patch (f,) int patch id per face
       (-1: no patch).
     Film:
-      film_times_s (F,) increasing; film_thickness_mm (F, n) per-vertex thickness at those times;
+      film_times_s (F,) increasing; film_thickness_mm (F, n) per-vertex thickness at those times (both
+      None: no film yet, as a recording of a run that is still coating starts out; `with_film` adds it);
       target_mm > 0 and tolerance in (0, 1), relative: a vertex is within tolerance when
       |t / target - 1| <= tolerance. Colours: blue thin, green within tolerance, red thick.
       paint_faces: (f,) bool, the faces to paint; the film statistics (mean, area within tolerance) are
@@ -122,8 +123,8 @@ class RecordingData:
     vertices_mm: np.ndarray
     faces: np.ndarray
     face_patch: np.ndarray
-    film_times_s: np.ndarray
-    film_thickness_mm: np.ndarray
+    film_times_s: np.ndarray | None = None
+    film_thickness_mm: np.ndarray | None = None
     target_mm: float
     tolerance: float
     times_s: np.ndarray
@@ -168,24 +169,29 @@ class RecordingData:
                 )
             s(self, "paint_faces", pf)
 
-        ft = np.asarray(self.film_times_s, dtype=float).reshape(-1)
-        th = np.asarray(self.film_thickness_mm, dtype=float)
-        if th.shape != (len(ft), len(v)):
-            raise ConfigError(f"film_thickness_mm shape {th.shape}: want (F, n) = ({len(ft)}, {len(v)})")
-        _check_times(ft, "film_times_s")
-        if not np.all(np.isfinite(th)):
-            raise ConfigError("film_thickness_mm has non-finite values")
-        if self.face_film_mm is not None:
-            ff = np.asarray(self.face_film_mm, dtype=float)
-            if ff.shape != (len(ft), len(f)) or not np.all(np.isfinite(ff)):
-                raise ConfigError(f"face_film_mm shape {ff.shape}: want (F, f) = ({len(ft)}, {len(f)}), finite")
-            s(self, "face_film_mm", ff)
+        if (self.film_times_s is None) != (self.film_thickness_mm is None):
+            raise ConfigError("film_times_s and film_thickness_mm: give both or neither")
+        if self.film_times_s is None and self.face_film_mm is not None:
+            raise ConfigError("face_film_mm without film_times_s and film_thickness_mm")
+        if self.film_times_s is not None:
+            ft = np.asarray(self.film_times_s, dtype=float).reshape(-1)
+            th = np.asarray(self.film_thickness_mm, dtype=float)
+            if th.shape != (len(ft), len(v)):
+                raise ConfigError(f"film_thickness_mm shape {th.shape}: want (F, n) = ({len(ft)}, {len(v)})")
+            _check_times(ft, "film_times_s")
+            if not np.all(np.isfinite(th)):
+                raise ConfigError("film_thickness_mm has non-finite values")
+            if self.face_film_mm is not None:
+                ff = np.asarray(self.face_film_mm, dtype=float)
+                if ff.shape != (len(ft), len(f)) or not np.all(np.isfinite(ff)):
+                    raise ConfigError(f"face_film_mm shape {ff.shape}: want (F, f) = ({len(ft)}, {len(f)}), finite")
+                s(self, "face_film_mm", ff)
+            s(self, "film_times_s", ft)
+            s(self, "film_thickness_mm", th)
         if not (np.isfinite(self.target_mm) and self.target_mm > 0):
             raise ConfigError(f"target_mm = {self.target_mm!r} must be > 0")
         if not (np.isfinite(self.tolerance) and 0 < self.tolerance < 1):
             raise ConfigError(f"tolerance = {self.tolerance!r} must be in (0, 1)")
-        s(self, "film_times_s", ft)
-        s(self, "film_thickness_mm", th)
 
         t = np.asarray(self.times_s, dtype=float).reshape(-1)
         k = len(t)
@@ -240,6 +246,16 @@ class RecordingData:
             "unreachable_paths",
             tuple(_polyline(p, f"unreachable_paths[{i}]") for i, p in enumerate(self.unreachable_paths)),
         )
+
+
+    @property
+    def has_film(self) -> bool:
+        return self.film_times_s is not None
+
+    def with_film(self, film_times_s, film_thickness_mm, face_film_mm=None) -> "RecordingData":
+        """This data with its film (the fields as in the class docstring), checked."""
+        return replace(self, film_times_s=film_times_s, film_thickness_mm=film_thickness_mm,
+                       face_film_mm=face_film_mm)
 
 
 def _check_times(t: np.ndarray, name: str) -> None:

@@ -12,6 +12,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Callable, Iterator
 
+from . import trace
 from .errors import OplError
 
 
@@ -65,5 +66,7 @@ def stage(name: str, clock: StageClock, show_progress: bool = True) -> Iterator[
             raise type(exc)(f"{name}: {exc}") from exc
         raise
     finally:
-        clock.seconds[name] = clock.seconds.get(name, 0.0) + time.perf_counter() - start
+        elapsed = time.perf_counter() - start
+        clock.seconds[name] = clock.seconds.get(name, 0.0) + elapsed
+        trace.record(f"stage {name}", time.time() - elapsed)
         progress.close()

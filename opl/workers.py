@@ -26,14 +26,15 @@ import shutil
 import sys
 import tempfile
 import threading
+import time
 from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
 import numpy as np
 
-#: What the helper imports while this process starts on the plan (the outputs' libraries).
-WARM_IMPORTS = ("matplotlib", "matplotlib.pyplot", "rerun")
+from . import trace
+from .trace import span
 
 #: Arrays of at least this many bytes travel between the processes as files in shared memory
 #: (/dev/shm), not through the pipe: 80 MB of film frames take 0.03 s that way against 0.25 s.
@@ -101,14 +102,24 @@ def _resolve(values, shared: dict[str, Any]):
     return [shared[v.key] if isinstance(v, Ref) else v for v in values]
 
 
+def _name(fn: Callable) -> str:
+    return getattr(fn, "__name__", type(fn).__name__)
+
+
 def _call(fn: Callable, packed: bytes) -> bytes:
+    start = time.time()
     args, kwargs = _unpack(packed)
-    kwargs = dict(zip(kwargs, _resolve(kwargs.values(), _SHARED)))
-    return _pack(fn(*_resolve(args, _SHARED), **kwargs), _FOLDER[0])[0]
+    try:
+        kwargs = dict(zip(kwargs, _resolve(kwargs.values(), _SHARED)))
+        return _pack(fn(*_resolve(args, _SHARED), **kwargs), _FOLDER[0])[0]
+    finally:
+        trace.record(f"helper {_name(args[1])} (kept as {args[0]})" if fn is _keep_call else f"helper {_name(fn)}",
+                     start)
 
 
 def _store(key: str, packed: bytes) -> None:
-    _SHARED[key] = _unpack(packed)
+    with span(f"helper receives {key}"):
+        _SHARED[key] = _unpack(packed)
 
 
 def _keep_call(key: str, fn: Callable, *args):
@@ -116,23 +127,31 @@ def _keep_call(key: str, fn: Callable, *args):
     return _SHARED[key]
 
 
+def _drop(key: str, fn: Callable | None) -> None:
+    value = _SHARED.pop(key, None)
+    if fn is not None and value is not None:
+        fn(value)
+
+
 def _serve(folder: str) -> None:
     _FOLDER[:] = [folder]
 
 
 def _store_call(key: str, fn: Callable, args: tuple) -> None:
-    _SHARED[key] = fn(*_resolve(args, _SHARED))
+    with span(f"helper {_name(fn)}"):
+        _SHARED[key] = fn(*_resolve(args, _SHARED))
 
 
 def _warm(modules: Sequence[str]) -> None:
     import importlib
 
     os.environ.setdefault("MPLBACKEND", "Agg")
-    for name in modules:
-        try:
-            importlib.import_module(name)
-        except ImportError:
-            pass  # whoever needs it reports the problem
+    with span(f"helper imports {' '.join(modules)}"):
+        for name in modules:
+            try:
+                importlib.import_module(name)
+            except ImportError:
+                pass  # whoever needs it reports the problem
 
 
 def _remove_stale_folders(root: str) -> None:
@@ -214,10 +233,14 @@ class Helper:
         helper._pool.submit(_serve, folder)  # forks now, before this process goes on
         return helper
 
-    def warm(self, modules: Sequence[str] = WARM_IMPORTS) -> None:
-        """Have the helper import these modules in its next idle stretch (`idle`)."""
+    def warm(self, modules: Sequence[str], now: bool = False) -> None:
+        """Have the helper import these modules in its next idle stretch (`idle`), or now: after the
+        calls it has (a helper that will be idle until then)."""
         if not self.broken:
-            self._later.append((_warm, (tuple(modules),)))
+            if now:
+                self._pool.submit(_warm, tuple(modules))
+            else:
+                self._later.append((_warm, (tuple(modules),)))
 
     def idle(self) -> None:
         """Say that the helper will have nothing to do for a while (this process is on serial work): it
@@ -253,6 +276,19 @@ class Helper:
         task._keeps = key
         return task
 
+    def drop(self, key: str, fn: Callable | None = None) -> None:
+        """Forget key in both processes; where the value was built, fn(value) is called on it first (in
+        the helper in call order, after whatever builds it). Waits for the helper; a helper that is gone
+        is not an error."""
+        value = self._local.pop(key, None)
+        if fn is not None and value is not None and not isinstance(value, _Lazy):
+            fn(value)
+        if not self.broken:
+            try:
+                self._pool.submit(_drop, key, fn).result()
+            except BaseException:  # noqa: BLE001 - the helper died or was shut down (or Ctrl-C reached it
+                pass  # while it dropped the value): nothing left to drop
+
     def set_local(self, key: str, value) -> None:
         """This process's value for a key the helper builds for itself (`share_call` without `here`)."""
         self._local[key] = value
@@ -264,9 +300,10 @@ class Helper:
         return value
 
     def _here(self, fn: Callable, args: tuple, kwargs: dict):
-        values = {v.key: self.local(v.key) for v in (*args, *kwargs.values()) if isinstance(v, Ref)}
-        kwargs = dict(zip(kwargs, _resolve(kwargs.values(), values)))
-        return fn(*_resolve(args, values), **kwargs)
+        with span(_name(fn)):
+            values = {v.key: self.local(v.key) for v in (*args, *kwargs.values()) if isinstance(v, Ref)}
+            kwargs = dict(zip(kwargs, _resolve(kwargs.values(), values)))
+            return fn(*_resolve(args, values), **kwargs)
 
     def submit(self, fn: Callable, *args, **kwargs) -> "Task":
         """Run fn(*args, **kwargs) in the helper (Refs resolved there); `result` of the returned Task."""
@@ -344,6 +381,11 @@ class Task:
         self._files = files  # the big arguments' files, which the helper removes when it reads them
         self._keeps: str | None = None  # `Helper.keep`'s key: the result is kept here too
         self.taken = False
+
+    @property
+    def ref(self) -> Ref | None:
+        """For a `Helper.keep` task, a Ref to the kept value (for later calls to name); else None."""
+        return None if self._keeps is None else Ref(self._keeps)
 
     def take(self) -> bool:
         """Claim the call for this process if the helper has not started it (then `result` runs it here)."""

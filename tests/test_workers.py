@@ -79,6 +79,38 @@ def test_share_call_builds_the_value_in_each_process(helper):
     assert helper.local("given") == "built here" and isinstance(mine, Ref)
 
 
+class Closable:
+    """A value that says (in a file, as the helper is another process) when it was closed, and where."""
+
+    def __init__(self, path):
+        self.path = path
+
+    def close(self):
+        with open(self.path, "a") as fh:
+            fh.write(f"{os.getpid()}\n")
+
+
+def close_it(value):
+    value.close()
+
+
+def test_keep_names_its_value_by_ref_and_drop_closes_it_where_it_was_built(helper, tmp_path):
+    task = helper.keep("kept", square_with_pid, 7)
+    assert task.ref == Ref("kept") and helper.submit(echo, task.ref).result()[0] == 49
+    assert helper.submit(echo, 5).ref is None
+    log = tmp_path / "closed.txt"
+    helper.share_call("thing", Closable, str(log))
+    helper.drop("thing", close_it)  # built in the helper only: closed there, waited for
+    assert log.read_text().split() != [str(os.getpid())] and len(log.read_text().split()) == 1
+    serial = Helper()
+    serial.share_call("thing", Closable, str(tmp_path / "never.txt"))
+    serial.drop("thing", close_it)  # never built here: nothing to close
+    assert not (tmp_path / "never.txt").exists()
+    serial.set_local("other", Closable(str(tmp_path / "here.txt")))
+    serial.drop("other", close_it)
+    assert (tmp_path / "here.txt").read_text().split() == [str(os.getpid())]
+
+
 def test_big_arrays_cross_bitwise_and_leave_no_files(helper):
     big = np.random.default_rng(1).normal(size=(3, BIG_ARRAY_BYTES // 8 + 7))
     fortran = np.asfortranarray(np.arange(BIG_ARRAY_BYTES // 4, dtype=np.int32).reshape(-1, 4))

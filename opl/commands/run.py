@@ -6,6 +6,7 @@ import sys
 import time
 from pathlib import Path
 
+from .. import trace
 from ..errors import ConfigError
 
 
@@ -62,6 +63,7 @@ def summary_lines(report: dict, out_dir: Path, whole_run_s: float | None = None)
 
 
 def run(args) -> int:
+    from ..cli import STARTED_S
     from ..outputs import write_outputs
     from ..pipeline import run_scene
     from ..scene import load_scene
@@ -76,16 +78,17 @@ def run(args) -> int:
 
     import_stages()  # first, so that the helper inherits the modules instead of importing them again
     with Helper.start() as helper:  # the second core: forked now, before any Embree or PyBullet state
-        early = EarlyFiles(out_dir, helper, robot_for(scene))  # CSVs the helper writes while the run goes on
+        # the CSVs and the recording's motion, which the helper writes while the run goes on
+        early = EarlyFiles(out_dir, helper, robot_for(scene), scene, recording=not args.no_recording)
         try:
+            trace.record("stage start-up", time.time() - (time.perf_counter() - STARTED_S))
             result = run_scene(scene, show_progress=not args.no_progress, helper=helper, on_stage=early)
-            written, report = write_outputs(result, out_dir, recording=not args.no_recording, helper=helper,
-                                            early=early)
+            with trace.span("stage outputs"):
+                written, report = write_outputs(result, out_dir, recording=not args.no_recording, helper=helper,
+                                                early=early)
         except BaseException:
             early.discard()
             raise
-    from ..cli import STARTED_S
-
     print(f"opl run {scene.name}:")
     print("\n".join(summary_lines(report, out_dir, time.perf_counter() - STARTED_S)))
     for u in report["unreachable_strokes"][:10]:

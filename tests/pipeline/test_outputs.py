@@ -40,31 +40,50 @@ def test_a_failing_writer_is_run_again_here_and_its_error_surfaces(tmp_path):
     assert calls == [os.getpid()]  # the parent's own try (the child's is not seen here)
 
 
-def test_a_run_failing_after_its_early_files_leaves_the_old_outputs(small_scene, tmp_path, monkeypatch):
-    """trajectory.csv is started once the motion is timed; if the run then fails, the earlier run's file
-    stays as it was and no temporary file is left."""
-    from opl.cli import main
-    from opl.errors import GeometryError
-    from opl.robot import execution
+def test_a_run_failing_after_its_early_files_leaves_the_old_outputs(small_scene, tmp_path):
+    """In a fresh process (with its helper), trajectory.csv is started once the motion is timed; the
+    execution then fails: the earlier run's file stays as it was and no temporary file is left."""
+    import subprocess
+    import sys
 
     out = tmp_path / "out"
     out.mkdir()
     (out / "trajectory.csv").write_text("the earlier run's\n")
-
-    def broken(*args, **kwargs):
-        raise GeometryError("simulated failure in the execution")
-
-    started = []
-    real = outputs._write_early
-
-    def spy(writer, tmp, *args):
-        started.append(tmp.name)
-        return real(writer, tmp, *args)
-
-    monkeypatch.setattr(execution, "execute", broken)
-    monkeypatch.setattr(outputs, "_write_early", spy)
-    monkeypatch.setenv("OPL_HELPER", "0")  # the spy sees the calls made in this process
-    assert main(["run", str(small_scene), "--out", str(out), "--no-progress"]) == 2
-    assert started and started[0].startswith(".trajectory.csv."), "the early file was written"
+    marker = tmp_path / "started.txt"
+    script = ("import sys, opl.outputs as o\n"
+              "from opl.errors import GeometryError\n"
+              "from opl.robot import execution\n"
+              "real = o._write_early\n"
+              "def spy(writer, tmp, *args):\n"
+              f"    open({str(marker)!r}, 'a').write(tmp.name + '\\n')\n"
+              "    return real(writer, tmp, *args)\n"
+              "def broken(*a, **k): raise GeometryError('simulated failure in the execution')\n"
+              "o._write_early, execution.execute = spy, broken\n"
+              "from opl.cli import main\n"
+              f"sys.exit(main(['run', {str(small_scene)!r}, '--out', {str(out)!r}, '--no-progress']))\n")
+    env = {k: v for k, v in os.environ.items() if k != "OPL_HELPER"}
+    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True)
+    assert done.returncode == 2, done.stderr
+    assert "simulated failure" in done.stderr and "Traceback" not in done.stderr
+    started = marker.read_text().split()
+    assert len(started) == 1 and started[0].startswith(".opl-") and started[0].endswith("-trajectory.csv"), \
+        "the early file was started (by the helper)"
     assert sorted(os.listdir(out)) == ["trajectory.csv"]
     assert (out / "trajectory.csv").read_text() == "the earlier run's\n"
+
+
+def test_vertex_film_is_the_area_weighted_mean_of_the_faces_around_each_vertex():
+    """Two triangles sharing an edge (vertices 1 and 2), areas 1 and 3, and a lone vertex 4 in no face."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    samples = SimpleNamespace(vertices_mm=np.zeros((5, 3)), faces=np.array([[0, 1, 2], [1, 3, 2]]),
+                              areas_mm2=np.array([1.0, 3.0]))
+    frames = np.array([[2.0, 6.0], [0.0, 1.0], [5.0, 5.0]])  # (F, faces)
+    got = outputs.vertex_film(samples, frames)
+    shared = (frames[:, 0] * 1.0 + frames[:, 1] * 3.0) / 4.0
+    want = np.stack([frames[:, 0], shared, shared, frames[:, 1], np.zeros(3)], axis=1)
+    np.testing.assert_allclose(got, want, rtol=1e-12)
+    assert got.flags.c_contiguous and got.shape == (3, 5)
+    np.testing.assert_allclose(outputs.vertex_film(samples, frames[0]), want[:1], rtol=1e-12)

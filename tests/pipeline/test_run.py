@@ -141,4 +141,37 @@ def test_a_run_on_two_processes_gives_the_outputs_of_one(small_scene, tmp_path):
         r.pop("timing_s")
         r.pop("outputs")
     assert reports["1"] == reports["0"]
-    assert (outs["1"] / "recording.rrd").stat().st_size > 0 and (outs["1"] / "film.png").stat().st_size > 0
+    assert (outs["1"] / "film.png").stat().st_size > 0
+    # the helper starts the recording once the motion is executed and adds the film at the end: the same
+    # entities, rows and film colours as the recording written in one go
+    from ..recording.readback import column, num_rows, read_chunks
+
+    chunks = {h: read_chunks(o / "recording.rrd") for h, o in outs.items()}
+    assert {k: num_rows(b) for k, b in chunks["1"].items()} == {k: num_rows(b) for k, b in chunks["0"].items()}
+    colours = {h: np.array(column(c[("/world/part", False)], "Mesh3D:vertex_colors"), dtype=np.uint32)
+               for h, c in chunks.items()}
+    np.testing.assert_array_equal(colours["1"], colours["0"])
+
+
+def test_a_run_that_fails_after_its_helper_started_the_recording_leaves_no_file(small_scene, tmp_path):
+    """A fresh process runs with its helper; coating.csv (written last, by this process) fails: the started
+    recording and the early CSVs are thrown away, the earlier run's file stays, and the error is one line."""
+    import os
+    import subprocess
+    import sys
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "recording.rrd").write_text("the earlier run's\n")
+    script = ("import sys, opl.outputs as o\n"
+              "from opl.errors import GeometryError\n"
+              "def boom(*a): raise GeometryError('coating.csv: simulated failure')\n"
+              "o.write_coating_csv = boom\n"
+              "from opl.cli import main\n"
+              f"sys.exit(main(['run', {str(small_scene)!r}, '--out', {str(out)!r}, '--no-progress']))\n")
+    env = {k: v for k, v in os.environ.items() if k != "OPL_HELPER"}
+    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True)
+    assert done.returncode == 2, done.stderr
+    assert "simulated failure" in done.stderr and "Traceback" not in done.stderr
+    assert sorted(os.listdir(out)) == ["recording.rrd"]
+    assert (out / "recording.rrd").read_text() == "the earlier run's\n"

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from opl.errors import ConfigError
-from opl.plots import film_rgba, plot_part_film, plot_thickness_histogram, within_fraction
+from opl.plots import FilmColors, film_rgba, plot_part_film, plot_thickness_histogram, within_fraction
 
 from .conftest import panel
 
@@ -17,6 +17,33 @@ def test_film_colours_blue_green_red():
     assert film_rgba(np.zeros((2, 3)), 1.0, 0.1).shape == (2, 3, 4)
     with pytest.raises(ConfigError, match="target_mm"):
         film_rgba([1.0], 0.0, 0.1)
+
+
+def test_film_colours_at_the_ramp_ends():
+    """Each ramp's end colours, on both sides of the band's edges (lower edge inside, upper edge inside)."""
+    from opl.plots import _OK_0, _OK_1, _THICK_0, _THICK_1, _THIN_0, _THIN_1
+
+    below, above = np.nextafter(0.9, 0.0), np.nextafter(1.1, 2.0)
+    got = film_rgba(np.array([0.0, below, 0.9, 1.1, above, 2.0, 7.0]), 1.0, 0.1)[:, :3].astype(float)
+    want = np.stack([_THIN_0, _THIN_1, _OK_0, _OK_1, _THICK_0, _THICK_1, _THICK_1])
+    np.testing.assert_allclose(got, np.round(want), atol=0.51)
+    mid = film_rgba(np.array([0.45, 1.0, 1.55]), 1.0, 0.1)[:, :3].astype(float)  # the ramps are linear
+    np.testing.assert_allclose(mid, np.round((np.stack([_THIN_0, _OK_0, _THICK_0])
+                                              + np.stack([_THIN_1, _OK_1, _THICK_1])) / 2), atol=0.51)
+
+
+def test_packed_film_colours_within_one_level_of_the_map():
+    rng = np.random.default_rng(4)
+    t = np.concatenate([rng.uniform(0.0, 0.12, 20000), [0.0, 0.045, np.nextafter(0.045, 0), 0.055,
+                                                         np.nextafter(0.055, 1), 0.1, 3.0]])
+    packed = FilmColors(0.05, 0.1)(t)
+    assert packed.dtype == np.uint32 and packed.shape == t.shape
+    got = np.stack([(packed >> s) & 0xFF for s in (24, 16, 8, 0)], axis=1).astype(int)
+    assert np.abs(got - film_rgba(t, 0.05, 0.1).astype(int)).max() <= 1
+    out = np.empty(len(t), np.uint32)
+    assert FilmColors(0.05, 0.1)(t, out=out) is out
+    with pytest.raises(ConfigError, match="tolerance"):
+        FilmColors(0.05, 1.5)
 
 
 def test_within_fraction_closed_form():

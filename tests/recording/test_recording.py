@@ -70,8 +70,10 @@ def test_film_frames_logged_and_colours_match(written, data):
     np.testing.assert_allclose(times_s(timed), data.film_times_s, atol=1e-6)
     colours = column(timed, "Mesh3D:vertex_colors")
     assert all(len(c) == len(data.vertices_mm) for c in colours)
-    want = pack_rgba(film_rgba(data.film_thickness_mm[-1], data.target_mm, data.tolerance))
-    np.testing.assert_array_equal(np.array(colours[-1], dtype=np.uint32), want)
+    want = film_rgba(data.film_thickness_mm[-1], data.target_mm, data.tolerance).astype(int)
+    got = np.array(colours[-1], dtype=np.uint32)
+    got = np.stack([(got >> s) & 0xFF for s in (24, 16, 8, 0)], axis=1).astype(int)
+    assert np.abs(got - want).max() <= 1  # the recording's colours come from a table (FilmColors)
 
 
 def test_static_mesh_has_no_colours(written, data):
@@ -236,3 +238,54 @@ def test_rerun_cli_verifies_the_file(written):
     path, _ = written
     result = subprocess.run([*rerun_command(), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
+
+
+def _chunk_summary(path):
+    """{(entity, static): rows} and the film's colour rows of a recording, to compare two files."""
+    chunks = read_chunks(path)
+    return ({key: num_rows(b) for key, b in chunks.items()},
+            np.array(column(chunks[("/world/part", False)], "Mesh3D:vertex_colors"), dtype=np.uint32))
+
+
+def test_two_step_writer_gives_the_recording_of_one_call(tmp_path, data):
+    """A recording started without its film (as `opl run`'s helper does once the motion is executed) and
+    finished with it holds what write_recording writes."""
+    from dataclasses import replace
+
+    whole = write_recording(data, tmp_path / "whole.rrd")
+    bare = replace(data, film_times_s=None, film_thickness_mm=None)
+    assert not bare.has_film and data.has_film
+    writer = recording.RecordingWriter(tmp_path / "steps.rrd", bare)
+    assert (tmp_path / "steps.rrd").exists()  # streaming into the caller's (temporary) file
+    path = writer.finish(data.film_times_s, data.film_thickness_mm)
+    rows, colours = _chunk_summary(path)
+    want_rows, want_colours = _chunk_summary(whole)
+    assert rows == want_rows
+    np.testing.assert_array_equal(colours, want_colours)
+
+
+def test_writer_discard_removes_its_file_and_a_bare_recording_cannot_be_written(tmp_path, data):
+    from dataclasses import replace
+
+    bare = replace(data, film_times_s=None, film_thickness_mm=None)
+    writer = recording.RecordingWriter(tmp_path / "a.rrd.tmp", bare)
+    writer.discard()
+    assert os.listdir(tmp_path) == []
+    with pytest.raises(ConfigError, match="no film"):
+        write_recording(bare, tmp_path / "recording.rrd")
+    failing = recording.RecordingWriter(tmp_path / "b.rrd.tmp", bare)
+    with pytest.raises(ConfigError, match="film_thickness_mm shape"):
+        failing.finish(data.film_times_s, data.film_thickness_mm[:, :5])
+    assert os.listdir(tmp_path) == [], "a failed finish removes the file"
+
+
+@pytest.mark.parametrize(
+    "override, words",
+    [
+        (dict(film_thickness_mm=None), "give both or neither"),
+        (dict(film_times_s=None, film_thickness_mm=None, face_film_mm=np.zeros((12, 1102))), "face_film_mm without"),
+    ],
+)
+def test_film_comes_whole_or_not_at_all(override, words):
+    with pytest.raises(ConfigError, match=words):
+        make_data(**override)
