@@ -64,3 +64,16 @@ def small_run(small_scene, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("run") / "out"
     assert main(["run", str(small_scene), "--out", str(out), "--no-progress"]) == 0
     return out
+
+
+def run_patched(scene: Path, out: Path, patch: str):
+    """`opl run scene --out out` in a fresh process (so with its helper, whatever OPL_HELPER says here),
+    after the Python lines `patch` (which break or spy on a piece); returns the CompletedProcess."""
+    import os
+    import subprocess
+    import sys
+
+    script = (f"{patch}\nimport sys\nfrom opl.cli import main\n"
+              f"sys.exit(main(['run', {str(scene)!r}, '--out', {str(out)!r}, '--no-progress']))\n")
+    env = {k: v for k, v in os.environ.items() if k != "OPL_HELPER"}
+    return subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True)

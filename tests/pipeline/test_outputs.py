@@ -43,26 +43,22 @@ def test_a_failing_writer_is_run_again_here_and_its_error_surfaces(tmp_path):
 def test_a_run_failing_after_its_early_files_leaves_the_old_outputs(small_scene, tmp_path):
     """In a fresh process (with its helper), trajectory.csv is started once the motion is timed; the
     execution then fails: the earlier run's file stays as it was and no temporary file is left."""
-    import subprocess
-    import sys
+    from .conftest import run_patched
 
     out = tmp_path / "out"
     out.mkdir()
     (out / "trajectory.csv").write_text("the earlier run's\n")
     marker = tmp_path / "started.txt"
-    script = ("import sys, opl.outputs as o\n"
-              "from opl.errors import GeometryError\n"
-              "from opl.robot import execution\n"
-              "real = o._write_early\n"
-              "def spy(writer, tmp, *args):\n"
-              f"    open({str(marker)!r}, 'a').write(tmp.name + '\\n')\n"
-              "    return real(writer, tmp, *args)\n"
-              "def broken(*a, **k): raise GeometryError('simulated failure in the execution')\n"
-              "o._write_early, execution.execute = spy, broken\n"
-              "from opl.cli import main\n"
-              f"sys.exit(main(['run', {str(small_scene)!r}, '--out', {str(out)!r}, '--no-progress']))\n")
-    env = {k: v for k, v in os.environ.items() if k != "OPL_HELPER"}
-    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True)
+    done = run_patched(small_scene, out, (
+        "import opl.outputs as o\n"
+        "from opl.errors import GeometryError\n"
+        "from opl.robot import execution\n"
+        "real = o._write_early\n"
+        "def spy(writer, tmp, *args):\n"
+        f"    open({str(marker)!r}, 'a').write(tmp.name + '\\n')\n"
+        "    return real(writer, tmp, *args)\n"
+        "def broken(*a, **k): raise GeometryError('simulated failure in the execution')\n"
+        "o._write_early, execution.execute = spy, broken"))
     assert done.returncode == 2, done.stderr
     assert "simulated failure" in done.stderr and "Traceback" not in done.stderr
     started = marker.read_text().split()

@@ -157,20 +157,17 @@ def test_a_run_that_fails_after_its_helper_started_the_recording_leaves_no_file(
     """A fresh process runs with its helper; coating.csv (written last, by this process) fails: the started
     recording and the early CSVs are thrown away, the earlier run's file stays, and the error is one line."""
     import os
-    import subprocess
-    import sys
+
+    from .conftest import run_patched
 
     out = tmp_path / "out"
     out.mkdir()
     (out / "recording.rrd").write_text("the earlier run's\n")
-    script = ("import sys, opl.outputs as o\n"
-              "from opl.errors import GeometryError\n"
-              "def boom(*a): raise GeometryError('coating.csv: simulated failure')\n"
-              "o.write_coating_csv = boom\n"
-              "from opl.cli import main\n"
-              f"sys.exit(main(['run', {str(small_scene)!r}, '--out', {str(out)!r}, '--no-progress']))\n")
-    env = {k: v for k, v in os.environ.items() if k != "OPL_HELPER"}
-    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True)
+    done = run_patched(small_scene, out, (
+        "import opl.outputs as o\n"
+        "from opl.errors import GeometryError\n"
+        "def boom(*a): raise GeometryError('coating.csv: simulated failure')\n"
+        "o.write_coating_csv = boom"))
     assert done.returncode == 2, done.stderr
     assert "simulated failure" in done.stderr and "Traceback" not in done.stderr
     assert sorted(os.listdir(out)) == ["recording.rrd"]
