@@ -70,9 +70,25 @@ def vertex_film(samples, face_film: np.ndarray) -> np.ndarray:
 
 
 def run_recording_data(result):
-    """The `RecordingData` of an `opl run`: planned strokes by patch, unreachable strokes in red."""
+    """The `RecordingData` of an `opl run` (planned strokes by patch, unreachable strokes in red) or of an
+    `opl play` (a ReplayResult: no patches, no planned strokes)."""
     return _run_recording(result.scene, result.robot, result.execution, result.samples, result.film_frames,
-                          plan_lines(result.plan, result.joint_path))
+                          _recording_lines(result))
+
+
+def _part(result):
+    """The part of a RunResult or a ReplayResult."""
+    return result.plan.part if hasattr(result, "plan") else result.part
+
+
+def _recording_lines(result) -> dict:
+    return plan_lines(result.plan, result.joint_path) if hasattr(result, "plan") else replay_lines(result.part)
+
+
+def replay_lines(part) -> dict:
+    """`plan_lines` of a replayed program: no patch labels (-1), no planned or unreachable strokes."""
+    return dict(labels=np.full(len(part.mesh.faces), -1), paint_mask=np.asarray(part.paint_mask),
+                planned_paths=(), planned_path_patch=(), unreachable_paths=())
 
 
 def plan_lines(plan, joint_path) -> dict:
@@ -290,13 +306,18 @@ class EarlyFiles:
             log = self.helper.share(_LOG_KEY, value)  # sent once, for the CSV and the recording
             tmp = self.tmp("executed.csv")
             self.add("executed.csv", tmp, self.helper.submit(_write_early, write_execution_csv, tmp, self.robot, log))
-            if self.recording and "plan" in self._seen and "kinematics" in self._seen:
+            if "plan" in self._seen and "kinematics" in self._seen:  # opl run
+                lines = plan_lines(self._seen["plan"], self._seen["kinematics"])
+            elif "part" in self._seen:  # opl play
+                lines = replay_lines(self._seen["part"])
+            else:
+                lines = None
+            if self.recording and lines is not None:
                 from .pipeline import SAMPLES_KEY
 
                 self._recording_tmp = self.tmp("recording.rrd")
                 self.helper.share_call(_RECORDING_KEY, _start_recording, self._recording_tmp, self.scene,
-                                       self.robot, log, Ref(SAMPLES_KEY),
-                                       plan_lines(self._seen["plan"], self._seen["kinematics"]))
+                                       self.robot, log, Ref(SAMPLES_KEY), lines)
 
     @property
     def names(self) -> list[str]:
@@ -352,8 +373,11 @@ def _write_recording_at(data, path: Path) -> Path:
 
 
 def write_outputs(result, out_dir: Path, *, recording: bool = True, plots: bool = True,
-                  helper: Helper | None = None, early: EarlyFiles | None = None) -> tuple[dict[str, Path], dict]:
-    """Write every output of a run into out_dir; returns ({name: path}, the report). Every file goes to a
+                  helper: Helper | None = None, early: EarlyFiles | None = None,
+                  report_of=build_report) -> tuple[dict[str, Path], dict]:
+    """Write every output of a run into out_dir; returns ({name: path}, the report). result: a RunResult
+    (`opl run`: every output) or a ReplayResult (`opl play`: no trajectory.csv, the program is the input),
+    report_of: its report.json builder (result -> dict). Every file goes to a
     temporary name first and all are renamed into place at the end (`EarlyFiles`), so a failure leaves
     none. helper: an `opl.workers.Helper`; where it runs a process, that process draws the plots and
     writes the recording (it has imported matplotlib and rerun meanwhile) while this one writes the CSVs;
@@ -364,6 +388,7 @@ def write_outputs(result, out_dir: Path, *, recording: bool = True, plots: bool 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     robot = result.robot
+    program = hasattr(result, "plan")  # a run writes the program it made; a replay was given it
     parallel = helper is not None and helper.parallel
     files = early if early is not None else EarlyFiles(out_dir, helper if parallel else Helper(), robot)
     try:
@@ -375,27 +400,29 @@ def write_outputs(result, out_dir: Path, *, recording: bool = True, plots: bool 
                 files.add("recording.rrd", tmp, helper.submit(_write_recording_at, run_recording_data(result), tmp))
             if plots:  # the film plots need the final film only, not the snapshots; the picture is rendered here
                 paths = {name: files.tmp(name) for name in PLOT_FILES}
-                task = helper.submit(write_film_plots, result.scene, result.plan.part,
+                task = helper.submit(write_film_plots, result.scene, _part(result),
                                      replace(result.coating, snapshots=None), out_dir,
                                      film_picture(result.coating, result.scene), paths=paths)
                 for name, tmp in paths.items():
                     files.add(name, tmp, task)
             files.add("coating.csv", write_coating_csv(files.tmp("coating.csv"), result.coating))
             if early is None:
-                files.add("trajectory.csv", write_trajectory_csv(files.tmp("trajectory.csv"), robot, result.trajectory))
+                if program:
+                    files.add("trajectory.csv", write_trajectory_csv(files.tmp("trajectory.csv"), robot,
+                                                                     result.trajectory))
                 files.add("executed.csv", write_execution_csv(files.tmp("executed.csv"), robot, result.execution))
         else:
             files.discard()  # a serial run's early files were not started: all are written below
             tmp = {name: files.tmp(name) for name in ("trajectory.csv", "coating.csv", "executed.csv", "recording.rrd")}
             # the child: the plots, coating.csv and trajectory.csv; here: executed.csv and the recording (about
             # even on the chair); first, as the child's share is the longer one to start
-            child = [
-                lambda: {"trajectory.csv": write_trajectory_csv(tmp["trajectory.csv"], robot, result.trajectory)},
-                lambda: {"coating.csv": write_coating_csv(tmp["coating.csv"], result.coating)},
-            ]
+            child = [lambda: {"coating.csv": write_coating_csv(tmp["coating.csv"], result.coating)}]
+            if program:
+                child.append(lambda: {"trajectory.csv": write_trajectory_csv(tmp["trajectory.csv"], robot,
+                                                                             result.trajectory)})
             if plots:
                 paths = {name: files.tmp(name) for name in PLOT_FILES}
-                child.append(lambda: write_film_plots(result.scene, result.plan.part, result.coating, out_dir,
+                child.append(lambda: write_film_plots(result.scene, _part(result), result.coating, out_dir,
                                                       paths=paths))
             job = _ForkedWriters(child)
             written = {"executed.csv": write_execution_csv(tmp["executed.csv"], robot, result.execution)}
@@ -404,7 +431,7 @@ def write_outputs(result, out_dir: Path, *, recording: bool = True, plots: bool 
             written.update(job.join())
             for name, path in written.items():
                 files.add(name, path)
-        report = build_report(result)
+        report = report_of(result)
         report["outputs"] = sorted([*files.names, "report.json"])
         files.add("report.json", write_json(files.tmp("report.json"), report))
         return files.commit(), report

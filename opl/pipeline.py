@@ -152,6 +152,9 @@ def resequence_by_time(robot, plan_: Plan) -> Plan:
 #: whether or not a helper takes the first (so the film is the same either way). The first piece is the
 #: larger: in `run_scene` the helper starts on it while the execution simulates the rest.
 FIRST_PIECE_SHARE = 0.6
+#: The same for `replay`, where the helper also imports the outputs' libraries before its piece (it has no
+#: plan's end to do that in), so it takes the smaller piece.
+REPLAY_FIRST_PIECE_SHARE = 0.4
 
 
 def _coat_piece(record: SprayRecord, gun, samples: SurfaceSamples, mesh, times: np.ndarray) -> CoatingMap:
@@ -163,15 +166,16 @@ def _without_snapshots(coating: CoatingMap) -> CoatingMap:
 
 
 def film_over_time(gun, samples: SurfaceSamples, record: SprayRecord, frames: int, progress, mesh,
-                   helper: Helper | None = None, helper_samples=None, first=None) -> tuple[CoatingMap, FilmFrames]:
+                   helper: Helper | None = None, helper_samples=None, first=None,
+                   first_share: float = FIRST_PIECE_SHARE) -> tuple[CoatingMap, FilmFrames]:
     """The final coating (without snapshots) and the cumulative film frames at `frames` + 1 evenly spaced
     times (from the record's start to its end). The record is coated in two pieces (`opl.coating.split_record`
-    at FIRST_PIECE_SHARE), the first by the helper where there is one, and summed. helper_samples: a Ref to
+    at first_share), the first by the helper where there is one, and summed. helper_samples: a Ref to
     the helper's copy of samples, if it has one; first: the first piece, where the helper coats it already
     (see `run_scene`): (a Task of its CoatingMap with snapshots, a Task of it without)."""
     times = snapshot_times(record.times_s, frames)
     helper = Helper() if helper is None else helper
-    pieces = split_record(record, shares=(FIRST_PIECE_SHARE,))
+    pieces = split_record(record, shares=(first_share,))
     if len(pieces) == 1:
         coating = simulate_coating(gun, samples, record, occluder_mesh=mesh, snapshot_times_s=times, progress=progress)
         progress(1.0)
@@ -209,8 +213,7 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
     starts writing outputs then)."""
     on_stage = (lambda name, value: None) if on_stage is None else on_stage
     helper = Helper() if helper is None else helper
-    from .robot.collision import SelfClearance, check_collisions
-    from .robot.execution import execute
+    from .robot.collision import SelfClearance
     from .robot.kinematics import solve_toolpath
     from .robot.timing import time_joint_path
 
@@ -237,11 +240,28 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
         trajectory = time_joint_path(robot, joint_path, part_mesh=mesh, helper=helper)
         progress(1.0)
     on_stage("trajectory", trajectory)
-    # the collision check (the helper's, where there is one) and the execution run side by side
+    collisions, log, samples, coating, frames = _execute_and_coat(scene, robot, trajectory, mesh, samples_task,
+                                                                  clock, show_progress, film_frames, helper, on_stage)
+    clock.processes = 2 if helper.parallel else 1
+    return RunResult(scene, planned, robot, joint_path, trajectory, collisions, log, samples, coating, frames, clock)
+
+
+def _execute_and_coat(scene: Scene, robot, trajectory, mesh, samples_task, clock: StageClock, show_progress: bool,
+                      film_frames: int, helper: Helper, on_stage, replaying: bool = False):
+    """The stages from a timed trajectory on: the execution with the collision check beside it (the
+    helper's, where there is one), then the film; the helper coats the first piece of the record as soon
+    as the simulation has passed it. samples_task: the `Helper.keep` task of the film's samples
+    (SAMPLES_KEY). Returns (collisions, log, samples, coating, film frames)."""
+    from .robot.collision import check_collisions
+    from .robot.execution import execute
+
     checked = helper.submit(check_collisions, robot, trajectory.time_s, trajectory.q, part_mesh=mesh,
                             stride=COLLISION_STRIDE)
-    # the helper coats the first piece of the record as soon as the simulation has passed it
-    cut = (record_cuts(trajectory.time_s, trajectory.gun_on, (FIRST_PIECE_SHARE,)) or [None])[0]
+    first_share = FIRST_PIECE_SHARE
+    if replaying:  # the helper's imports for the outputs, after the check, before its piece of the film
+        helper.idle()
+        first_share = REPLAY_FIRST_PIECE_SHARE
+    cut = (record_cuts(trajectory.time_s, trajectory.gun_on, (first_share,)) or [None])[0]
     first: list = []
     occluder = (np.asarray(mesh.vertices), np.asarray(mesh.faces))
 
@@ -261,9 +281,9 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
         samples = samples_task.result()
         record = SprayRecord.from_execution_log(log)
         coating, frames = film_over_time(scene.gun, samples, record, film_frames, progress, occluder, helper,
-                                         helper_samples=Ref(SAMPLES_KEY), first=first[0] if first else None)
-    clock.processes = 2 if helper.parallel else 1
-    return RunResult(scene, planned, robot, joint_path, trajectory, collisions, log, samples, coating, frames, clock)
+                                         helper_samples=Ref(SAMPLES_KEY), first=first[0] if first else None,
+                                         first_share=first_share)
+    return collisions, log, samples, coating, frames
 
 
 @dataclass(frozen=True)
@@ -282,26 +302,23 @@ class ReplayResult:
     clock: StageClock = field(repr=False)
 
 
-def replay(scene: Scene, trajectory, robot, *, show_progress: bool = True,
-           film_frames: int = FILM_FRAMES) -> ReplayResult:
-    """Execute a given JointTrajectory (e.g. a user-edited CSV) on the scene's part and coat it."""
+def replay(scene: Scene, trajectory, robot, *, show_progress: bool = True, film_frames: int = FILM_FRAMES,
+           helper: Helper | None = None, on_stage=None) -> ReplayResult:
+    """Execute a given JointTrajectory (e.g. a user-edited CSV) on the scene's part and coat it. helper and
+    on_stage as for `run_scene` (on_stage gets ("part", Part) and ("execution", ExecutionLog))."""
     from .part import load_part
-    from .robot.collision import check_collisions
-    from .robot.execution import execute
 
+    on_stage = (lambda name, value: None) if on_stage is None else on_stage
+    helper = Helper() if helper is None else helper
     clock = StageClock()
     with stage("part", clock, show_progress) as progress:
         part = load_part(scene)
         progress(1.0)
+    on_stage("part", part)
     mesh = part.mesh
-    with stage("collision", clock, show_progress) as progress:
-        collisions = check_collisions(robot, trajectory.time_s, trajectory.q, part_mesh=mesh, stride=COLLISION_STRIDE)
-        progress(1.0)
-    with stage("execution", clock, show_progress) as progress:
-        log = execute(robot, trajectory, part_mesh=mesh)
-        progress(1.0)
-    with stage("coating", clock, show_progress) as progress:
-        samples = sample_surface(mesh, max_edge_for_gun(scene.gun))
-        coating, frames = film_over_time(scene.gun, samples, SprayRecord.from_execution_log(log), film_frames,
-                                         progress, (np.asarray(mesh.vertices), np.asarray(mesh.faces)))
+    samples_task = helper.keep(SAMPLES_KEY, sample_surface, mesh, max_edge_for_gun(scene.gun))
+    collisions, log, samples, coating, frames = _execute_and_coat(scene, robot, trajectory, mesh, samples_task,
+                                                                  clock, show_progress, film_frames, helper, on_stage,
+                                                                  replaying=True)
+    clock.processes = 2 if helper.parallel else 1
     return ReplayResult(scene, part, robot, trajectory, collisions, log, samples, coating, frames, clock)

@@ -18,11 +18,12 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from ..outputs import write_coating_csv, write_film_plots, write_json
-    from ..pipeline import replay, robot_for
+    from ..outputs import EarlyFiles, write_outputs
+    from ..pipeline import import_stages, replay, robot_for
     from ..report import build_replay_report
-    from ..robot.trajectory_csv import read_trajectory_csv, write_execution_csv
+    from ..robot.trajectory_csv import read_trajectory_csv
     from ..scene import load_scene
+    from ..workers import Helper
 
     scene = load_scene(args.scene)
     out_dir = Path(args.out) if args.out else Path("out") / scene.name / "play"
@@ -30,24 +31,17 @@ def run(args) -> int:
         raise ConfigError(f"--out {out_dir}: exists and is not a folder")
     robot = robot_for(scene)
     trajectory = read_trajectory_csv(args.trajectory, robot)
-    result = replay(scene, trajectory, robot, show_progress=not args.no_progress)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    written = {
-        "executed.csv": write_execution_csv(out_dir / "executed.csv", robot, result.execution),
-        "coating.csv": write_coating_csv(out_dir / "coating.csv", result.coating),
-    }
-    written.update(write_film_plots(scene, result.part, result.coating, out_dir))
-    if not args.no_recording:
-        from ..outputs import recording_data
-        from ..recording import write_recording
-
-        data = recording_data(scene, robot, result.execution, result.samples, result.film_frames,
-                              face_patch=[-1] * len(result.samples.faces),
-                              paint_faces=result.samples.mask_from_source_faces(result.part.paint_mask))
-        written["recording.rrd"] = write_recording(data, out_dir / "recording.rrd")
-    report = build_replay_report(result, args.trajectory)
-    report["outputs"] = sorted(list(written) + ["report.json"])
-    write_json(out_dir / "report.json", report)
+    import_stages()  # first, so that the helper inherits the modules instead of importing them again
+    with Helper.start() as helper:  # as `opl run`: the collision check, half the film and the outputs
+        early = EarlyFiles(out_dir, helper, robot, scene, recording=not args.no_recording)
+        try:
+            result = replay(scene, trajectory, robot, show_progress=not args.no_progress, helper=helper,
+                            on_stage=early)
+            _, report = write_outputs(result, out_dir, recording=not args.no_recording, helper=helper, early=early,
+                                      report_of=lambda r: build_replay_report(r, args.trajectory))
+        except BaseException:
+            early.discard()
+            raise
     th = report["thickness"]
     print(f"opl play {Path(args.trajectory).name} on {scene.name}: cycle {report['cycle_time_s']:.1f} s, film mean "
           f"{th['mean_mm']:.3f} mm, {100 * (th['within_tolerance_area_fraction'] or 0):.1f} % within "

@@ -153,6 +153,33 @@ def test_a_run_on_two_processes_gives_the_outputs_of_one(small_scene, tmp_path):
     np.testing.assert_array_equal(colours["1"], colours["0"])
 
 
+def test_play_on_two_processes_gives_the_outputs_of_one(small_scene, small_run, tmp_path):
+    """`opl play` shares out the collision check, the film and the outputs as `opl run` does."""
+    import os
+    import subprocess
+    import sys
+
+    outs = {}
+    for helper in ("1", "0"):
+        out = outs[helper] = tmp_path / f"play{helper}"
+        subprocess.run([sys.executable, "-m", "opl", "play", str(small_run / "trajectory.csv"), "--scene",
+                        str(small_scene), "--out", str(out), "--no-progress"],
+                       check=True, env=dict(os.environ, OPL_HELPER=helper), capture_output=True)
+    assert sorted(p.name for p in outs["1"].iterdir()) == sorted(
+        ["executed.csv", "coating.csv", "report.json", "recording.rrd", "film.png", "thickness_histogram.png"])
+    for name in ("executed.csv", "coating.csv"):
+        assert (outs["1"] / name).read_bytes() == (outs["0"] / name).read_bytes(), name
+    reports = {h: json.loads((o / "report.json").read_text()) for h, o in outs.items()}
+    assert [r["timing_s"].pop("processes") for r in reports.values()] == [2, 1]
+    assert {k: v for k, v in reports["1"].items() if k != "timing_s"} == \
+        {k: v for k, v in reports["0"].items() if k != "timing_s"}
+    from ..recording.readback import num_rows, read_chunks
+
+    chunks = {h: read_chunks(o / "recording.rrd") for h, o in outs.items()}
+    assert {k: num_rows(b) for k, b in chunks["1"].items()} == {k: num_rows(b) for k, b in chunks["0"].items()}
+    assert not any(e.startswith("/world/path/planned") for e, _ in chunks["1"]), "a replay has no planned paths"
+
+
 def test_a_run_that_fails_after_its_helper_started_the_recording_leaves_no_file(small_scene, tmp_path):
     """A fresh process runs with its helper; coating.csv (written last, by this process) fails: the started
     recording and the early CSVs are thrown away, the earlier run's file stays, and the error is one line."""
