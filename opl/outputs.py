@@ -22,7 +22,7 @@ from .workers import Helper, Ref
 if TYPE_CHECKING:
     from .pipeline import FilmFrames
 
-#: What `opl.plots` imports when it draws: the helper imports it ahead of the plots (`EarlyFiles`).
+#: What `opl.plots` imports when it draws: the helper imports it ahead of the plots (`OutputFiles`).
 PLOT_IMPORTS = ("matplotlib.figure", "matplotlib.backends.backend_agg", "matplotlib.cm", "matplotlib.colors")
 
 _LOG_KEY = "run.execution"  # the helper's copy of the ExecutionLog
@@ -239,7 +239,7 @@ def _run_writers(writers, queue) -> None:
         os._exit(1)
 
 
-def _write_early(writer, tmp: Path, *args) -> Path:
+def _write_early(writer, tmp: Path, *args) -> Path:  # a CSV, in the helper, while the run goes on
     return writer(tmp, *args)
 
 
@@ -266,7 +266,7 @@ def _discard_recording(writer) -> None:
     writer.discard()
 
 
-class EarlyFiles:
+class OutputFiles:
     """A run's outputs, each written to a hidden temporary file beside its target and renamed onto it by
     `commit` once every one is written, so a run that fails leaves no new file (`discard`) and the earlier
     run's files stay. Call it as run_scene's on_stage: the helper then writes what a run can write before it
@@ -373,16 +373,16 @@ def _write_recording_at(data, path: Path) -> Path:
 
 
 def write_outputs(result, out_dir: Path, *, recording: bool = True, plots: bool = True,
-                  helper: Helper | None = None, early: EarlyFiles | None = None,
+                  helper: Helper | None = None, files: OutputFiles | None = None,
                   report_of=build_report) -> tuple[dict[str, Path], dict]:
     """Write every output of a run into out_dir; returns ({name: path}, the report). result: a RunResult
     (`opl run`: every output) or a ReplayResult (`opl play`: no trajectory.csv, the program is the input),
     report_of: its report.json builder (result -> dict). Every file goes to a
-    temporary name first and all are renamed into place at the end (`EarlyFiles`), so a failure leaves
+    temporary name first and all are renamed into place at the end (`OutputFiles`), so a failure leaves
     none. helper: an `opl.workers.Helper`; where it runs a process, that process draws the plots and
     writes the recording (it has imported matplotlib and rerun meanwhile) while this one writes the CSVs;
-    else a child forked here draws the plots and writes two of the CSVs. early: the run's `EarlyFiles`
-    (its files are committed with the rest)."""
+    else a child forked here draws the plots and writes two of the CSVs. files: the run's `OutputFiles`
+    (its run_scene on_stage: what it started during the run is committed with the rest)."""
     from .robot.trajectory_csv import write_execution_csv, write_trajectory_csv
 
     out_dir = Path(out_dir)
@@ -390,7 +390,8 @@ def write_outputs(result, out_dir: Path, *, recording: bool = True, plots: bool 
     robot = result.robot
     program = hasattr(result, "plan")  # a run writes the program it made; a replay was given it
     parallel = helper is not None and helper.parallel
-    files = early if early is not None else EarlyFiles(out_dir, helper if parallel else Helper(), robot)
+    started = files is not None  # the CSVs are under way since their stages
+    files = files if started else OutputFiles(out_dir, helper if parallel else Helper(), robot)
     try:
         if parallel:
             if recording and files.recording_started:
@@ -406,13 +407,13 @@ def write_outputs(result, out_dir: Path, *, recording: bool = True, plots: bool 
                 for name, tmp in paths.items():
                     files.add(name, tmp, task)
             files.add("coating.csv", write_coating_csv(files.tmp("coating.csv"), result.coating))
-            if early is None:
+            if not started:
                 if program:
                     files.add("trajectory.csv", write_trajectory_csv(files.tmp("trajectory.csv"), robot,
                                                                      result.trajectory))
                 files.add("executed.csv", write_execution_csv(files.tmp("executed.csv"), robot, result.execution))
         else:
-            files.discard()  # a serial run's early files were not started: all are written below
+            files.discard()  # a serial run's CSVs were not started: all are written below
             tmp = {name: files.tmp(name) for name in ("trajectory.csv", "coating.csv", "executed.csv", "recording.rrd")}
             # the child: the plots, coating.csv and trajectory.csv; here: executed.csv and the recording (about
             # even on the chair); first, as the child's share is the longer one to start

@@ -209,7 +209,7 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
     """Plan, time, execute and coat the scene's part (module docstring). helper: an `opl.workers.Helper`
     that takes a share of the work on the second core (the result is the same with or without one).
     on_stage: called as on_stage("plan", Plan), on_stage("kinematics", JointPath), on_stage("trajectory",
-    JointTrajectory) and on_stage("execution", ExecutionLog) as soon as each is ready (`opl.outputs.EarlyFiles`
+    JointTrajectory) and on_stage("execution", ExecutionLog) as soon as each is ready (`opl.outputs.OutputFiles`
     starts writing outputs then)."""
     on_stage = (lambda name, value: None) if on_stage is None else on_stage
     helper = Helper() if helper is None else helper

@@ -18,7 +18,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from ..outputs import EarlyFiles, write_outputs
+    from ..outputs import OutputFiles, write_outputs
     from ..pipeline import import_stages, replay, robot_for
     from ..report import build_replay_report
     from ..robot.trajectory_csv import read_trajectory_csv
@@ -33,14 +33,14 @@ def run(args) -> int:
     trajectory = read_trajectory_csv(args.trajectory, robot)
     import_stages()  # first, so that the helper inherits the modules instead of importing them again
     with Helper.start() as helper:  # as `opl run`: the collision check, half the film and the outputs
-        early = EarlyFiles(out_dir, helper, robot, scene, recording=not args.no_recording)
+        files = OutputFiles(out_dir, helper, robot, scene, recording=not args.no_recording)
         try:
             result = replay(scene, trajectory, robot, show_progress=not args.no_progress, helper=helper,
-                            on_stage=early)
-            _, report = write_outputs(result, out_dir, recording=not args.no_recording, helper=helper, early=early,
+                            on_stage=files)
+            _, report = write_outputs(result, out_dir, recording=not args.no_recording, helper=helper, files=files,
                                       report_of=lambda r: build_replay_report(r, args.trajectory))
         except BaseException:
-            early.discard()
+            files.discard()
             raise
     th = report["thickness"]
     print(f"opl play {Path(args.trajectory).name} on {scene.name}: cycle {report['cycle_time_s']:.1f} s, film mean "

@@ -72,22 +72,22 @@ def run(args) -> int:
     out_dir = Path(args.out) if args.out else Path("out") / scene.name
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError(f"--out {out_dir}: exists and is not a folder")
-    from ..outputs import EarlyFiles
+    from ..outputs import OutputFiles
     from ..pipeline import import_stages, robot_for
     from ..workers import Helper
 
     import_stages()  # first, so that the helper inherits the modules instead of importing them again
     with Helper.start() as helper:  # the second core: forked now, before any Embree or PyBullet state
         # the CSVs and the recording's motion, which the helper writes while the run goes on
-        early = EarlyFiles(out_dir, helper, robot_for(scene), scene, recording=not args.no_recording)
+        files = OutputFiles(out_dir, helper, robot_for(scene), scene, recording=not args.no_recording)
         try:
             trace.record("stage start-up", time.time() - (time.perf_counter() - STARTED_S))
-            result = run_scene(scene, show_progress=not args.no_progress, helper=helper, on_stage=early)
+            result = run_scene(scene, show_progress=not args.no_progress, helper=helper, on_stage=files)
             with trace.span("stage outputs"):
                 written, report = write_outputs(result, out_dir, recording=not args.no_recording, helper=helper,
-                                                early=early)
+                                                files=files)
         except BaseException:
-            early.discard()
+            files.discard()
             raise
     print(f"opl run {scene.name}:")
     print("\n".join(summary_lines(report, out_dir, time.perf_counter() - STARTED_S)))
