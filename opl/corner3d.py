@@ -568,13 +568,28 @@ def variable_tilt_strategy(study: CornerStudy, optimise_profiles: bool = False, 
     return problem.result("variable_tilt_opt" if optimise_profiles else "variable_tilt", opt.x, opt)
 
 
-def _optimise_tilt(study: CornerStudy, optimise_profiles: bool, method: str, seed: int):
+#: A swarm generation is cut into this many pieces for the two processes (each takes the next when free;
+#: on the corner, 2 pieces: 0.85 s for the swarm, 4: 0.93 s, one process: 1.3 s).
+SWARM_PIECES = 2
+
+
+def _deviations(pop: np.ndarray, problem: "_TiltProblem") -> np.ndarray:
+    return problem.deviation(pop)
+
+
+def _optimise_tilt(study: CornerStudy, optimise_profiles: bool, method: str, seed: int, helper=None):
     from .corner import de_minimise, pso_minimise
 
     problem = _TiltProblem(study, optimise_profiles, optimise_profiles)
     lo, hi = problem.bounds()
     if method == "pso":
-        opt = pso_minimise(problem.deviation, lo, hi, np.random.default_rng(seed))
+        fun = problem.deviation
+        if helper is not None and helper.parallel:  # each generation's particles shared out, in order
+            ref = helper.share("corner.tilt_problem", problem)
+
+            def fun(pop):
+                return np.concatenate(helper.map(_deviations, np.array_split(pop, SWARM_PIECES), ref))
+        opt = pso_minimise(fun, lo, hi, np.random.default_rng(seed))
     elif method == "de":
         opt = de_minimise(problem.deviation, lo, hi, seed=seed, maxiter=60, popsize=8)
     else:
@@ -659,6 +674,7 @@ def edge_strokes(
     step_mm: float = 10.0,
     optimise: bool = False,
     seed: int = 0,
+    helper=None,
 ) -> EdgeStrokeSet:
     """The variable-tilt stroke set for an external edge.
 
@@ -669,7 +685,8 @@ def edge_strokes(
     (edge stroke on the bisector, face strokes at k w tilted by the zones' profile); with it the offsets,
     standoffs, tilt profile and speeds come from `variable_tilt_strategy(..., optimise_profiles=True)` for
     this dihedral, with standoffs within +-25 % of standoff_mm and speeds within a factor 3 of the raster
-    speed. Raises GeometryError for a degenerate edge or a dihedral outside [60, 150] deg.
+    speed. Raises GeometryError for a degenerate edge or a dihedral outside [60, 150] deg. helper: an
+    `opl.workers.Helper` that evaluates part of each swarm generation (the result is the same without).
     """
     a = np.asarray(edge_start_mm, dtype=float).reshape(-1)
     b = np.asarray(edge_end_mm, dtype=float).reshape(-1)
@@ -692,7 +709,7 @@ def edge_strokes(
                         standoff_bounds_mm=(0.75 * standoff_mm, 1.25 * standoff_mm),
                         speed_bounds_mm_s=(speed_mm_s / 3.0, 3.0 * speed_mm_s))
     if optimise:
-        problem, opt = _optimise_tilt(study, True, "pso", seed)
+        problem, opt = _optimise_tilt(study, True, "pso", seed, helper)
         p = opt.x
     else:
         problem = _TiltProblem(study, free_zones=False, free_speed=False)

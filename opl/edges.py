@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from functools import lru_cache
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -210,16 +209,26 @@ def sharp_edges(part: Part, labels: np.ndarray | None = None, dihedral_max_rad: 
 # ------------------------------------------------------------------------------------------ strokes
 
 
-@lru_cache(maxsize=32)
+#: The section layouts computed in this process (`_section_layout`), at most LAYOUTS_KEPT, oldest out first.
+_LAYOUTS: dict[tuple, tuple[tuple[CornerStroke, ...], float]] = {}
+LAYOUTS_KEPT = 32
+
+
 def _section_layout(dihedral_deg: float, gun: GunModel, standoff_mm: float, target_mm: float, spacing_mm: float,
-                    speed_mm_s: float, seed: int) -> tuple[tuple[CornerStroke, ...], float]:
+                    speed_mm_s: float, seed: int, helper=None) -> tuple[tuple[CornerStroke, ...], float]:
     """The optimised variable-tilt strokes of a corner of this dihedral in its section frame, and the
-    distance at which the faces' rasters take over (opl.corner3d.edge_strokes on a unit edge)."""
-    corner = ExternalCorner(math.radians(dihedral_deg))
-    n1, n2 = corner.face_axes(1)[1], corner.face_axes(2)[1]
-    es = edge_strokes([0.0, 0.0, 0.0], [0.0, 1.0, 0.0], n1, n2, gun, standoff_mm, target_mm, spacing_mm,
-                      speed_mm_s, step_mm=1.0, optimise=True, seed=seed)
-    return es.strokes, float(es.raster_start_mm)
+    distance at which the faces' rasters take over (opl.corner3d.edge_strokes on a unit edge); kept for
+    the same arguments (a helper only shares out the work: it does not change the result)."""
+    key = (dihedral_deg, gun, standoff_mm, target_mm, spacing_mm, speed_mm_s, seed)
+    if key not in _LAYOUTS:
+        corner = ExternalCorner(math.radians(dihedral_deg))
+        n1, n2 = corner.face_axes(1)[1], corner.face_axes(2)[1]
+        es = edge_strokes([0.0, 0.0, 0.0], [0.0, 1.0, 0.0], n1, n2, gun, standoff_mm, target_mm, spacing_mm,
+                          speed_mm_s, step_mm=1.0, optimise=True, seed=seed, helper=helper)
+        while len(_LAYOUTS) >= LAYOUTS_KEPT:
+            _LAYOUTS.pop(next(iter(_LAYOUTS)))
+        _LAYOUTS[key] = (es.strokes, float(es.raster_start_mm))
+    return _LAYOUTS[key]
 
 
 @dataclass(frozen=True)
@@ -292,13 +301,14 @@ class EdgeSet:
 
 
 def edge_stroke_set(edge: SharpEdge, gun: GunModel, standoff_mm: float, target_mm: float, spacing_mm: float,
-                    speed_mm_s: float, extend_mm: float | None = None, seed: int = 0) -> EdgeSet:
+                    speed_mm_s: float, extend_mm: float | None = None, seed: int = 0, helper=None) -> EdgeSet:
     """The variable-tilt set for an edge (module docstring): the section layout of opl.corner3d for its
-    dihedral (rounded to 1 deg) in the edge's own section frame."""
+    dihedral (rounded to 1 deg) in the edge's own section frame. helper: an `opl.workers.Helper` that
+    takes part of the layout's swarm optimisation."""
     frame, _ = section_frame(edge.normal_1, edge.normal_2, edge.direction)
     deg = float(np.clip(round(math.degrees(edge.dihedral_rad)), *DIHEDRAL_RANGE_DEG))
     strokes, start = _section_layout(deg, gun, float(standoff_mm), float(target_mm), float(spacing_mm),
-                                     float(speed_mm_s), int(seed))
+                                     float(speed_mm_s), int(seed), helper)
     ext = gun.half_length_mm if extend_mm is None else float(extend_mm)
     return EdgeSet(edge, strokes, start, float(spacing_mm), frame, ext)
 

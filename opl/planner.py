@@ -519,7 +519,7 @@ class EdgePlan:
 
 
 def _with_edge_strokes(rasters: tuple[PatchRaster, ...], part: Part, labels: np.ndarray, tree, scene: Scene,
-                       spacing: SpacingResult) -> tuple[tuple[PatchRaster, ...], tuple[EdgePlan, ...]]:
+                       spacing: SpacingResult, helper: Helper | None = None) -> tuple[tuple[PatchRaster, ...], tuple[EdgePlan, ...]]:
     """The chosen rasters with the variable-tilt strokes of every sharp external edge (opl.edges): the
     two adjacent patches' raster strokes cut out of the edge's band, each face's edge strokes spread to
     meet a raster line parallel to the edge just past it, the strokes aimed at the painted surface and
@@ -543,7 +543,7 @@ def _with_edge_strokes(rasters: tuple[PatchRaster, ...], part: Part, labels: np.
                                    f"spacing ({w:.0f} mm): left to the rasters"))
             continue
         sets.append(edge_stroke_set(e, scene.gun, scene.standoff_mm, scene.coating.target_mm, w, v,
-                                    p.edge_overspray_along_mm, p.seed))
+                                    p.edge_overspray_along_mm, p.seed, helper))
     painted = cKDTree(part.face_centers_mm[part.paint_mask])
     near = ON_SURFACE_SPACINGS * w
     strokes = {r.patch.index: list(r.best.strokes) for r in rasters}
@@ -787,7 +787,7 @@ def plan(scene: Scene, part: Part | None = None, *, transition_cost=None, helper
     edge_plans: tuple[EdgePlan, ...] = ()
     if p.edge_strokes:
         with _stage("edges", timings):
-            rasters, edge_plans = _with_edge_strokes(rasters, part, labels, tree, scene, spacing)
+            rasters, edge_plans = _with_edge_strokes(rasters, part, labels, tree, scene, spacing, helper)
             if not rasters:
                 raise PlanningError(f"{scene.source}: no strokes left after the edge strokes")
     reach_fixes: tuple[ReachFix, ...] = ()

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import trimesh
 
+import opl.edges as edges_module
 from opl.edges import _section_layout, edge_stroke_set, faces_near_edges, sharp_edges
 from opl.planner import plan
 from opl.raster import stroke_clear, surface_tree
@@ -158,13 +159,33 @@ def test_edge_strokes_off_leaves_the_rasters_alone():
 
 def test_edge_strokes_are_deterministic():
     a = box_plan()
-    _section_layout.cache_clear()  # optimise the corner again
+    edges_module._LAYOUTS.clear()  # optimise the corner again
     b = plan(a.scene, a.part)
     assert len(a.toolpath.segments) == len(b.toolpath.segments)
     for x, y in zip(a.toolpath.segments, b.toolpath.segments):
         assert x.kind == y.kind and np.array_equal(x.positions_mm, y.positions_mm)
         assert np.array_equal(x.rotations, y.rotations)
         assert x.speed_mm_s == y.speed_mm_s or (math.isnan(x.speed_mm_s) and math.isnan(y.speed_mm_s))
+
+
+def test_a_helper_shares_out_the_swarm_and_changes_nothing():
+    """The section layout's particle swarm with each generation split between two processes gives the
+    layout of one process, bit for bit."""
+    from opl.gun import GUN_PRESETS
+    from opl.workers import Helper
+
+    gun = GUN_PRESETS["gasparetto2010"]
+    args = (95.0, gun, float(gun.standoff_mm), 0.1, 120.0, 300.0, 0)
+    edges_module._LAYOUTS.clear()
+    alone = _section_layout(*args)
+    edges_module._LAYOUTS.clear()
+    helper = Helper._fork()  # pytest's own threads make Helper.start() refuse; the swarm casts no rays
+    try:
+        shared = _section_layout(*args, helper)
+    finally:
+        helper.close()
+    assert shared[1] == alone[1] and shared[0] == alone[0]
+    assert _section_layout(*args) is edges_module._LAYOUTS[args]  # kept for the same arguments
 
 
 def test_narrow_strips_are_left_to_the_rasters():
