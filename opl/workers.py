@@ -198,7 +198,15 @@ class Helper:
         self._pool, self._folder = pool, folder
         self._local: dict[str, Any] = {}
         self._later: list[tuple[Callable, tuple]] = []  # calls for the helper's next idle stretch
+        self._tail: Future | None = None  # the last call sent to the helper
         self.broken = pool is None  # no helper process: every call runs here, in order
+
+    def _send(self, fn: Callable, *args) -> Future:
+        """Queue fn(*args) in the helper; the helper runs its calls in order, so the last one sent
+        (`_tail`) ends when the helper is free."""
+        future = self._pool.submit(fn, *args)
+        self._tail = future
+        return future
 
     @property
     def parallel(self) -> bool:
@@ -238,7 +246,7 @@ class Helper:
         calls it has (a helper that will be idle until then)."""
         if not self.broken:
             if now:
-                self._pool.submit(_warm, tuple(modules))
+                self._send(_warm, tuple(modules))
             else:
                 self._later.append((_warm, (tuple(modules),)))
 
@@ -247,13 +255,13 @@ class Helper:
         runs the calls queued for such a stretch (`warm`)."""
         while self._later and not self.broken:
             fn, args = self._later.pop(0)
-            self._pool.submit(fn, *args)
+            self._send(fn, *args)
 
     def share(self, key: str, value) -> Ref:
         """Send value to the helper once, to be named by the returned Ref in later calls."""
         self._local[key] = value
         if not self.broken:
-            self._pool.submit(_store, key, _pack(value, self._folder)[0])
+            self._send(_store, key, _pack(value, self._folder)[0])
         return Ref(key)
 
     def share_call(self, key: str, fn: Callable, *args, here=None) -> Ref:
@@ -262,7 +270,7 @@ class Helper:
         already (else it is built here too, when first needed)."""
         self._local[key] = _Lazy(fn, args) if here is None else here
         if not self.broken:
-            self._pool.submit(_store_call, key, fn, args)
+            self._send(_store_call, key, fn, args)
         return Ref(key)
 
     def keep(self, key: str, fn: Callable, *args) -> "Task":
@@ -285,7 +293,7 @@ class Helper:
             fn(value)
         if not self.broken:
             try:
-                self._pool.submit(_drop, key, fn).result()
+                self._send(_drop, key, fn).result()
             except BaseException:  # noqa: BLE001 - the helper died or was shut down (or Ctrl-C reached it
                 pass  # while it dropped the value): nothing left to drop
 
@@ -311,19 +319,20 @@ class Helper:
         if not self.broken:
             packed, files = _pack((args, kwargs), self._folder)
             try:
-                future = self._pool.submit(_call, fn, packed)
+                future = self._send(_call, fn, packed)
             except RuntimeError:  # the pool is broken or shut down
                 self.broken = True
         return Task(self, fn, args, kwargs, future, files)
 
     def map(self, fn: Callable, items: Sequence, *args, **kwargs) -> list:
         """[fn(item, *args, **kwargs) for item in items], shared out: the helper and this process each take
-        the next unclaimed item, in order, whenever they are free (the helper is handed its next one as
-        its last one returns), so each item runs once. Put the costly items first."""
+        the next unclaimed item, in order, whenever they are free (the helper gets its first one when the
+        calls it already has are done, and its next one as its last one returns), so each item runs once.
+        Put the costly items first."""
         n = len(items)
         if self.broken or n < 2:
             return [self._here(fn, (item, *args), kwargs) for item in items]
-        lock = threading.Lock()
+        lock = threading.RLock()  # a claim and the helper's record of it are one step (see the end)
         cursor = [0]  # items from cursor[0] on are unclaimed
         theirs: dict[int, Task] = {}
 
@@ -334,20 +343,28 @@ class Helper:
                 cursor[0] += 1
                 return cursor[0] - 1
 
-        def hand_over(_done=None) -> None:
-            i = claim()
-            if i is not None:
+        def hand_over(_done=None) -> None:  # also from the pool's thread, as the helper's last call ends
+            with lock:
+                i = claim()
+                if i is None:
+                    return
                 task = theirs[i] = self.submit(fn, items[i], *args, **kwargs)
-                if task._future is not None:
-                    task._future.add_done_callback(hand_over)
+            if task._future is not None:
+                task._future.add_done_callback(hand_over)
 
         out: list = [None] * n
-        mine = claim()  # this process starts on the first (costliest) item, the helper on the second
-        hand_over()
+        mine = claim()  # this process starts on the first (costliest) item, the helper on the next one
+        busy = self._tail  # once it is free: an item queued behind other work would wait there
+        if busy is not None and not busy.done():  # while this process could have done it
+            busy.add_done_callback(hand_over)
+        else:
+            hand_over()
         while mine is not None:
             out[mine] = self._here(fn, (items[mine], *args), kwargs)
             mine = claim()
-        for i, task in list(theirs.items()):
+        with lock:  # every item is claimed now: those the helper claimed are all in `theirs`
+            pending = list(theirs.items())
+        for i, task in pending:
             out[i] = task.result()
         return out
 

@@ -63,6 +63,21 @@ def _sleepy_pid(x):
     return x, os.getpid()
 
 
+def test_map_does_not_wait_for_a_helper_busy_with_other_work(helper):
+    """Items are handed to the helper only once the calls it already has are done: here it sleeps for
+    1.5 s, so this process does every item, without waiting for it."""
+    import time
+
+    busy = helper.submit(time.sleep, 1.5)
+    start = time.perf_counter()
+    got = helper.map(square_with_pid, list(range(6)))
+    assert time.perf_counter() - start < 1.0
+    assert [v for v, _ in got] == [x * x for x in range(6)] and {p for _, p in got} == {os.getpid()}
+    busy.result()
+    assert {p for _, p in helper.map(_sleepy_pid, list(range(8)))} == {os.getpid(), helper.submit(
+        os.getpid).result()}, "a free helper takes items again"
+
+
 def test_shared_values_resolve_in_both_processes(helper):
     ref = helper.share("values", np.arange(10))
     assert isinstance(ref, Ref)

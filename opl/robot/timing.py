@@ -448,6 +448,11 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
     if not robot.within_limits(q_start)[0]:
         raise ConfigError(f"q_start = {np.round(q_start, 4).tolist()} rad is outside the joint limits")
     strokes, gaps = _program(joint_path)
+    check = part_mesh is not None or bool(floor)
+    use_floor = part_mesh is not None if floor is None else bool(floor)
+    shared = None
+    if check and helper is not None and helper.parallel:  # the helper opens its checker while the moves are made
+        shared = helper.share_call("timing.checker", _open_checker, robot, part_mesh, use_floor, margin_mm)
     # Program ends: from rest at q_start; to rest at home, or at the last waypoint, or the last stroke's end.
     first, last = gaps[0], gaps[-1]
     if first.vias and np.allclose(first.vias[0][0], q_start, atol=1e-9):
@@ -501,16 +506,13 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
     if retry:
         raise TimingError("no jerk-limited moves join the strokes even with every join slowed to rest")
     routes, found = {g: "planned" for g in chains}, {}
-    if (part_mesh is not None or bool(floor)) and chains:
+    if check and chains:
         from opl.robot.collision import ClearanceChecker  # PyBullet only where obstacles are checked
 
-        use_floor = part_mesh is not None if floor is None else bool(floor)
         with ClearanceChecker(robot, part_mesh=part_mesh, floor=use_floor, margin_mm=margin_mm,
                               self_collision=True) as checker:
-            shared = None
-            if helper is not None and helper.parallel:
-                shared = helper.share_call("timing.checker", _open_checker, robot, part_mesh, use_floor, margin_mm,
-                                           here=checker)
+            if shared is not None:
+                helper.set_local(shared.key, checker)
             routes, found = _clear_moves(robot, checker, chains, ends, strokes, gaps, helper, shared)
     pieces: list = []
     reports: list[GunOffMove] = []

@@ -57,7 +57,12 @@ def test_a_run_failing_after_its_early_files_leaves_the_old_outputs(small_scene,
         "def spy(writer, tmp, *args):\n"
         f"    open({str(marker)!r}, 'a').write(tmp.name + '\\n')\n"
         "    return real(writer, tmp, *args)\n"
-        "def broken(*a, **k): raise GeometryError('simulated failure in the execution')\n"
+        "import os, time\n"
+        "def broken(*a, **k):  # once the helper has started the early file\n"
+        f"    for _ in range(1000):\n"
+        f"        if os.path.exists({str(marker)!r}): break\n"
+        "        time.sleep(0.01)\n"
+        "    raise GeometryError('simulated failure in the execution')\n"
         "o._write_early, execution.execute = spy, broken"))
     assert done.returncode == 2, done.stderr
     assert "simulated failure" in done.stderr and "Traceback" not in done.stderr
