@@ -1,7 +1,10 @@
-"""Writing a run's outputs (the I/O edge of `opl run`): CSVs, report.json, the rerun recording, plots.
+"""Writing a run's outputs (the I/O edge of `opl run` and `opl play`): CSVs, report.json, the rerun
+recording, plots.
 
-Everything is computed first and each file is written through a temporary file and renamed, so a failed
-or interrupted run never leaves a truncated file, and an earlier run's files stay until replaced.
+Each file is written to a hidden temporary file beside its target and all are renamed into place together
+at the end (`OutputFiles`), so a failed or interrupted run never leaves a truncated or new file, and an
+earlier run's files stay until replaced. With a helper process, the files a run can start early
+(trajectory.csv, executed.csv, the recording's motion) are written while the run goes on.
 """
 
 from __future__ import annotations
