@@ -137,9 +137,9 @@ def _serve(folder: str) -> None:
     _FOLDER[:] = [folder]
 
 
-def _store_call(key: str, fn: Callable, args: tuple) -> None:
+def _store_call(key: str, fn: Callable, packed: bytes) -> None:
     with span(f"helper {_name(fn)}"):
-        _SHARED[key] = fn(*_resolve(args, _SHARED))
+        _SHARED[key] = fn(*_resolve(_unpack(packed), _SHARED))
 
 
 def _warm(modules: Sequence[str]) -> None:
@@ -270,7 +270,7 @@ class Helper:
         already (else it is built here too, when first needed)."""
         self._local[key] = _Lazy(fn, args) if here is None else here
         if not self.broken:
-            self._send(_store_call, key, fn, args)
+            self._send(_store_call, key, fn, _pack(args, self._folder)[0])
         return Ref(key)
 
     def keep(self, key: str, fn: Callable, *args) -> "Task":
