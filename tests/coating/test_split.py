@@ -69,3 +69,25 @@ def test_cuts_at_given_shares_of_the_spray_time():
     assert record_cuts(t, on, (0.2, 0.3)) == [200]  # both nearest the same sample: one cut
     first, second = split_record(record, shares=(0.6,))
     assert first.gun_on_time_s == pytest.approx(5.0) and second.gun_on_time_s == pytest.approx(2.5)
+
+
+def test_film_frames_of_two_pieces_are_the_whole_records_snapshots():
+    """`opl.pipeline.film_over_time` coats the record in two pieces (the first by the helper where there
+    is one) and keeps their snapshots apart; its frames, added up when asked for, are the whole record's
+    snapshots, the last one its final film; a Task piece (the helper's) is fetched for that."""
+    from opl.pipeline import FilmFrames, film_over_time, sum_snapshots
+    from opl.workers import Helper
+
+    samples = sample_surface(trimesh.creation.box((700.0, 600.0, 2.0)), 10.0)
+    record = three_strokes()
+    whole = simulate_coating(GUN, samples, record, occlusion=None,
+                             snapshot_times_s=np.linspace(record.times_s[0], record.times_s[-1], 5))
+    coating, frames = film_over_time(GUN, samples, record, 4, lambda f: None, None, Helper())
+    assert isinstance(frames, FilmFrames) and len(frames.pieces) == 2 and coating.snapshots is None
+    peak = whole.thickness_mm.max()
+    np.testing.assert_allclose(frames.thickness_mm, whole.snapshots, rtol=0, atol=1e-9 * peak)
+    np.testing.assert_array_equal(frames.thickness_mm[-1], coating.thickness_mm)
+    np.testing.assert_allclose(coating.thickness_mm, whole.thickness_mm, rtol=0, atol=1e-9 * peak)
+    a, b = np.ones((3, 4)), np.arange(12.0).reshape(3, 4)
+    np.testing.assert_array_equal(sum_snapshots(np.full(4, 7.0), [a, b]), np.r_[a[:2] + b[:2], [[7.0] * 4]])
+    np.testing.assert_array_equal(sum_snapshots(np.zeros(4), [a])[:2], a[:2])
