@@ -10,6 +10,7 @@ earlier run's files stay until replaced. With a helper process, the files a run 
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 from dataclasses import replace
@@ -171,12 +172,31 @@ def recording_data(scene, robot, log, samples, film_frames, *, face_patch, plann
     )
 
 
+#: The film picture's viewpoints: this far up (deg), and turned this far round from the robot (deg).
+PICTURE_ELEVATION_DEG = 30.0
+PICTURE_TURN_DEG = 30.0
+
+
+def film_view_points(scene, samples) -> tuple:
+    """The film picture's two panels: the part seen from the robot's side (PICTURE_ELEVATION_DEG up,
+    PICTURE_TURN_DEG round, where the faces it paints are) and from behind; the fixed "iso" pair where the
+    robot stands right above or below the part's centre."""
+    v = samples.vertices_mm
+    d = np.asarray(scene.robot.base_position_mm, dtype=float) - 0.5 * (v.min(axis=0) + v.max(axis=0))
+    if math.hypot(d[0], d[1]) < 1e-6:
+        return ("iso", "iso_back")
+    azim = math.degrees(math.atan2(d[1], d[0])) - PICTURE_TURN_DEG
+    return (("seen from the robot", PICTURE_ELEVATION_DEG, azim),
+            ("from behind", PICTURE_ELEVATION_DEG, azim + 180.0))
+
+
 def film_picture(coating, scene):
     """The film picture's rendered panels (`opl.plots.film_views`): numpy only, for `write_film_plots`."""
     from .plots import film_views
 
     s = coating.samples
-    return film_views(s.vertices_mm, s.faces, coating.thickness_mm, scene.coating.target_mm, scene.coating.tolerance)
+    return film_views(s.vertices_mm, s.faces, coating.thickness_mm, scene.coating.target_mm, scene.coating.tolerance,
+                      view=film_view_points(scene, s))
 
 
 #: The plots of a run, in out_dir.
@@ -197,7 +217,8 @@ def write_film_plots(scene, part, coating, out_dir: Path, views=None, paths: dic
         "thickness_histogram.png": plot_thickness_histogram(
             coating.thickness_mm[mask], samples.areas_mm2[mask], target, tol, paths["thickness_histogram.png"]),
         "film.png": plot_part_film(samples.vertices_mm, samples.faces, coating.thickness_mm, target, tol,
-                                   paths["film.png"], title=f"{scene.name}: film thickness", views=views),
+                                   paths["film.png"], view=film_view_points(scene, samples),
+                                   title=f"{scene.name}: film thickness", views=views),
     }
 
 

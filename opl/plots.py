@@ -199,8 +199,11 @@ def _view_matrix(elev_deg: float, azim_deg: float) -> np.ndarray:
 
 
 def _views(view) -> list[tuple[str, float, float]]:
+    """[(label, elev_deg, azim_deg)] of a view argument: a VIEWS name, an (elev_deg, azim_deg) pair, a
+    (label, elev_deg, azim_deg) triple, or a list of up to 4 of those."""
     pair = len(view) == 2 and all(isinstance(x, (int, float, np.number)) for x in view)
-    single = isinstance(view, str) or pair
+    triple = len(view) == 3 and isinstance(view[0], str) and not isinstance(view, str)
+    single = isinstance(view, str) or pair or triple
     items = [view] if single else list(view)
     out = []
     for item in items:
@@ -208,6 +211,8 @@ def _views(view) -> list[tuple[str, float, float]]:
             if item not in VIEWS:
                 raise ConfigError(f"view {item!r}: want one of {', '.join(VIEWS)} or (elev_deg, azim_deg)")
             out.append((item, *VIEWS[item]))
+        elif len(item) == 3 and isinstance(item[0], str):
+            out.append((item[0], float(item[1]), float(item[2])))
         else:
             elev, azim = (float(x) for x in item)
             out.append((f"elev {elev:g}°, azim {azim:g}°", elev, azim))
@@ -282,7 +287,8 @@ def plot_part_film(
     """A picture of the part coloured by film thickness, with a colour bar; PNG at `path`.
 
     vertices (n, 3) mm, faces (f, 3) int, face_thickness_mm (f,). view: a name from VIEWS, an
-    (elev_deg, azim_deg) pair, or a list of up to 4 of them (one panel each). Orthographic projection,
+    (elev_deg, azim_deg) pair, a (label, elev_deg, azim_deg) triple, or a list of up to 4 of them (one
+    panel each). Orthographic projection,
     every face drawn by the z-buffered renderer `opl.render` (the nearest face at each pixel, whatever the
     mesh size) at RENDER_SUPERSAMPLE x resolution_px on the panel's long side and box-filtered down, each
     face shaded by its angle to the viewer. views: the panels already rendered by `film_views` with

@@ -88,3 +88,19 @@ def test_vertex_film_is_the_area_weighted_mean_of_the_faces_around_each_vertex()
     np.testing.assert_allclose(got, want, rtol=1e-12)
     assert got.flags.c_contiguous and got.shape == (3, 5)
     np.testing.assert_allclose(outputs.vertex_film(samples, frames[0]), want[:1], rtol=1e-12)
+
+
+def test_the_film_picture_looks_from_the_robot_and_from_behind():
+    """The robot 1 m towards -x of the part: the first panel's eye is at azimuth 180 deg turned 30 deg
+    round, the second opposite; a robot right above the part's centre gets the fixed iso pair."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    samples = SimpleNamespace(vertices_mm=np.array([[900.0, -100.0, 0.0], [1100.0, 100.0, 300.0]]))
+    scene = SimpleNamespace(robot=SimpleNamespace(base_position_mm=(0.0, 0.0, 0.0)))
+    robot, behind = outputs.film_view_points(scene, samples)
+    assert robot == ("seen from the robot", outputs.PICTURE_ELEVATION_DEG, 180.0 - outputs.PICTURE_TURN_DEG)
+    assert behind[0] == "from behind" and behind[2] == pytest.approx(robot[2] + 180.0)
+    above = SimpleNamespace(robot=SimpleNamespace(base_position_mm=(1000.0, 0.0, 2000.0)))
+    assert outputs.film_view_points(above, samples) == ("iso", "iso_back")

@@ -77,8 +77,13 @@ def test_part_film_views(tmp_path):
     th = np.full(len(f), 0.05)
     plot_part_film(v, f, th, 0.05, 0.1, tmp_path / "one.png", view="top")
     plot_part_film(v, f, th, 0.05, 0.1, tmp_path / "pair.png", view=(20, 45))
+    plot_part_film(v, f, th, 0.05, 0.1, tmp_path / "named.png", view=[("seen from the robot", 30, 150), "top"])
     with pytest.raises(ConfigError, match="view 'sideways'"):
         plot_part_film(v, f, th, 0.05, 0.1, tmp_path / "bad.png", view="sideways")
     with pytest.raises(ConfigError, match="face_thickness_mm"):
         plot_part_film(v, f, th[:3], 0.05, 0.1, tmp_path / "bad.png")
-    assert sorted(os.listdir(tmp_path)) == ["one.png", "pair.png"]
+    assert sorted(os.listdir(tmp_path)) == ["named.png", "one.png", "pair.png"]
+    from opl.plots import film_views
+
+    labels = [p[0] for p in film_views(v, f, th, 0.05, 0.1, [("seen from the robot", 30, 150), (20, 45)]).panels]
+    assert labels == ["seen from the robot", "elev 20°, azim 45°"]
