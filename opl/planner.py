@@ -622,6 +622,19 @@ def _influence_column(stroke: Stroke, gun, pts: np.ndarray, nrm: np.ndarray, par
     return stroke_influence(gun, [stroke], pts, nrm, part.mesh, step_mm=FIT_STEP_MM)[:, 0]
 
 
+def tilt_search_strokes(strokes: list[Stroke], rasters, lines_per_side: int) -> list[int]:
+    """Indices of the strokes the tilt search tries: corner and edge strokes, the one stroke of a patch,
+    and the `lines_per_side` raster lines on each side of every patch (the planning's tilt_search_lines)."""
+    single = {r.patch.index for r in rasters if len(r.best.strokes) == 1}
+    outer = set()
+    for r in rasters:
+        lines = sorted({s.line for s in r.best.strokes if s.kind == "raster"})
+        k = min(lines_per_side, (len(lines) + 1) // 2)
+        outer |= {(r.patch.index, line) for line in lines[:k] + lines[len(lines) - k:]}
+    return [j for j, s in enumerate(strokes)
+            if s.kind in ("corner", "edge") or s.patch in single or (s.patch, s.line) in outer]
+
+
 def _refine_tilts(strokes: list[Stroke], infl: np.ndarray, rasters, part: Part, tree, reach, scene: Scene,
                   area: np.ndarray, helper: Helper | None = None, refs: tuple = ()) -> tuple[list[Stroke], np.ndarray]:
     """`_fit_stroke_speeds`' tilt search: the strokes and their influence columns after it. The tilted
@@ -632,15 +645,8 @@ def _refine_tilts(strokes: list[Stroke], infl: np.ndarray, rasters, part: Part, 
     faces = fit_faces(part)
     pts, nrm = part.face_centers_mm[faces], part.face_normals[faces]
     v0 = np.array([s.speed_mm_s for s in strokes])
-    single = {r.patch.index for r in rasters if len(r.best.strokes) == 1}
-    outer = set()
-    for r in rasters:
-        lines = [s.line for s in r.best.strokes if s.kind == "raster"]
-        if lines:
-            outer |= {(r.patch.index, min(lines)), (r.patch.index, max(lines))}
     strokes, infl = list(strokes), infl.copy()
-    tried = [j for j, s in enumerate(strokes)
-             if s.kind in ("corner", "edge") or s.patch in single or (s.patch, s.line) in outer]
+    tried = tilt_search_strokes(strokes, rasters, p.tilt_search_lines)
     if helper is None or not refs:
         helper, refs = Helper(), (part, tree, reach)
     if refs[2] is None:
@@ -675,8 +681,9 @@ def _fit_stroke_speeds(part: Part, rasters: tuple[PatchRaster, ...], scene: Scen
                        helper: Helper | None = None, refs: tuple = ()) -> tuple[tuple[PatchRaster, ...], SpeedFit]:
     """The chosen rasters with each stroke's speed fitted to the film target over every painted face
     (opl.raster.fit_speeds, strokes that do more harm than good dropped). Before that, the strokes that
-    paint a strip on their own (the one stroke of a patch, corner strokes) try the tilts of TILTS_RAD
-    about their travel axis, one stroke after the other, each keeping the tilt (clear of the part,
+    paint a strip on their own (the one stroke of a patch, corner strokes) and each raster's outermost
+    lines (the planning's tilt_search_lines on each side) try the tilts of TILTS_RAD about their travel
+    axis, one stroke after the other, each keeping the tilt (clear of the part,
     reachable where `reach` is given) with the best predicted film after a quick speed fit (gain over
     TILT_GAIN): where to aim a narrow strip's overspray is a film question, not a geometric one."""
     p = scene.planning

@@ -146,6 +146,7 @@ class PlanningSpec:
     preferred_stroke_axis: tuple[float, float, float] | None = None
     min_nozzle_z_mm: float = -math.inf
     reach_tilt: bool = True
+    tilt_search_lines: int = 1
     corner_strokes: bool = True
     edge_strokes: bool = False
     edge_dihedral_max_rad: float = math.radians(150.0)
@@ -486,6 +487,7 @@ def _parse_planning(t: _Table) -> PlanningSpec:
         preferred_stroke_axis=t.vector("preferred_stroke_axis", None),
         min_nozzle_z_mm=t.finite("min_nozzle_z_mm", d.min_nozzle_z_mm),
         reach_tilt=t.boolean("reach_tilt", d.reach_tilt),
+        tilt_search_lines=t.integer("tilt_search_lines", d.tilt_search_lines, lo=0),
         corner_strokes=t.boolean("corner_strokes", d.corner_strokes),
         edge_strokes=t.boolean("edge_strokes", d.edge_strokes),
         edge_dihedral_max_rad=math.radians(t.finite("edge_dihedral_max_deg", math.degrees(d.edge_dihedral_max_rad),

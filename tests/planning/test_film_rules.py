@@ -297,3 +297,20 @@ def test_select_prefers_the_preferred_plans_within_the_time_slack_only():
     assert select(g, t, preferred=np.array([False, True, True])) == 1  # within 5 % of the fastest
     assert select(g, t, preferred=np.array([False, False, True])) == 0  # too slow to be preferred
     assert select(g, t, quality=lambda idx: np.where(idx == 1, 0.99, 0.90)) == 1  # better film first
+
+
+def test_the_tilt_search_tries_the_chosen_number_of_lines_on_each_side():
+    """Patch 0: five raster lines and a corner stroke; patch 1: one stroke. Per side 0 lines: the corner
+    and the single stroke only; 1: the outermost lines too; 2: the next ones in; 3: every line once."""
+    from types import SimpleNamespace
+
+    from opl.planner import tilt_search_strokes
+
+    strokes = [SimpleNamespace(patch=0, line=k, kind="raster") for k in range(5)]
+    strokes += [SimpleNamespace(patch=0, line=5, kind="corner"), SimpleNamespace(patch=1, line=0, kind="raster")]
+    rasters = [SimpleNamespace(patch=SimpleNamespace(index=0), best=SimpleNamespace(strokes=strokes[:6])),
+               SimpleNamespace(patch=SimpleNamespace(index=1), best=SimpleNamespace(strokes=strokes[6:]))]
+    assert tilt_search_strokes(strokes, rasters, 0) == [5, 6]
+    assert tilt_search_strokes(strokes, rasters, 1) == [0, 4, 5, 6]
+    assert tilt_search_strokes(strokes, rasters, 2) == [0, 1, 3, 4, 5, 6]
+    assert tilt_search_strokes(strokes, rasters, 3) == list(range(7))

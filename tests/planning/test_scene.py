@@ -75,6 +75,8 @@ def test_defaults_filled_in():
         (minimal(planning={"edge_dihedral_max_deg": "sharp"}), "[planning] edge_dihedral_max_deg = 'sharp' must be a number"),
         (minimal(planning={"edge_min_length_mm": 0}), "seat.toml: [planning] edge_min_length_mm = 0 must be > 0"),
         (minimal(planning={"edge_min_length_mm": float("inf")}), "[planning] edge_min_length_mm = inf must be finite"),
+        (minimal(planning={"tilt_search_lines": -1}), "seat.toml: [planning] tilt_search_lines = -1 must be >= 0"),
+        (minimal(planning={"tilt_search_lines": 1.5}), "seat.toml: [planning] tilt_search_lines = 1.5"),
     ],
 )
 def test_errors_name_file_table_key(data, message):
@@ -178,3 +180,8 @@ def test_every_planning_key_is_documented():
                      if f"`{k}`" not in text and (f"{t}.{k}" if t else k) not in tables)
     assert not missing, missing
     assert np.all([f"[{t}]" in text for t in seen if t])
+
+
+def test_tilt_search_lines_default_and_value():
+    assert parse_scene(minimal(), "m.toml", "/tmp").planning.tilt_search_lines == 1
+    assert parse_scene(minimal(planning={"tilt_search_lines": 2}), "m.toml", "/tmp").planning.tilt_search_lines == 2
