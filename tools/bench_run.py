@@ -7,7 +7,8 @@ wall time against the painted cycle time (target: the chair at least 10x faster 
 The pipeline runs with a helper process, as in `opl run` (opl.workers; OPL_HELPER=0 for one process).
 Besides the pipeline's wall time (what `opl run` prints: plan to film), each scene is also run end to end
 as `opl run SCENE --out TMP --no-progress` in a fresh process (start-up, imports and writing every output
-included: the `cli_s` column); --no-cli skips that.
+included: the `cli_s` column), and the trajectory.csv it wrote is replayed with `opl play` (`play_s`);
+--no-cli skips both.
 
 Scenes with sharp external edges (opl.edges, the scene's [planning] edge_dihedral_max_deg) also get the
 film within the band of EDGE_BAND_MM beside those edges ("edge band"); --edge-strokes overrides the
@@ -74,17 +75,18 @@ def main(argv: list[str]) -> int:
             bands.append((name, scene.planning.edge_strokes, len(edges), bst.within_fraction, st.within_fraction,
                           bst.mean_mm, bst.min_mm, bst.max_mm, r.plan.timings_s.get("edges", 0.0),
                           sum(r.plan.timings_s.values())))
-        cli = math.nan if args.no_cli or edge_override is not None else cli_seconds(name)
+        cli, play = (math.nan, math.nan) if args.no_cli or edge_override is not None else cli_seconds(name)
         rows.append((name, st.within_fraction, tol, goal, st.mean_mm, st.min_mm, st.max_mm,
                      r.coating.transfer_efficiency, len(r.joint_path.unreachable_strokes),
-                     len(r.collisions.contacts), r.execution.max_tracking_error_mm, cycle, wall, cli,
+                     len(r.collisions.contacts), r.execution.max_tracking_error_mm, cycle, wall, cli, play,
                      dict(r.clock.seconds)))
     print(f"{'scene':8} {'within':>8} {'band':>6} {'goal':>6} {'mean':>6} {'min':>6} {'max':>6} {'TE':>6} "
           f"{'unreach':>7} {'contact':>7} {'track':>8} {'cycle_s':>8} {'wall_s':>7} {'ratio':>6} {'cli_s':>6} "
-          f"{'ratio':>6}")
-    for n, w, tol, goal, mean, lo, hi, te, un, co, tr, cycle, wall, cli, _ in rows:
+          f"{'ratio':>6} {'play_s':>6} {'ratio':>6}")
+    for n, w, tol, goal, mean, lo, hi, te, un, co, tr, cycle, wall, cli, play, _ in rows:
         print(f"{n:8} {w:8.1%} {tol:6.0%} {goal:6.0%} {mean:6.3f} {lo:6.3f} {hi:6.3f} {te:6.1%} {un:7d} {co:7d} "
-              f"{tr:8.3f} {cycle:8.1f} {wall:7.1f} {cycle / wall:5.1f}x {cli:6.1f} {cycle / cli:5.1f}x")
+              f"{tr:8.3f} {cycle:8.1f} {wall:7.1f} {cycle / wall:5.1f}x {cli:6.1f} {cycle / cli:5.1f}x "
+              f"{play:6.1f} {cycle / play:5.1f}x")
     if bands:
         print(f"\nedge band (painted faces within {EDGE_BAND_MM:g} mm of a sharp edge):")
         print(f"{'scene':8} {'edges':>5} {'strokes':>7} {'band':>7} {'all':>7} {'mean':>6} {'min':>6} {'max':>6} "
@@ -98,13 +100,20 @@ def main(argv: list[str]) -> int:
     return 0
 
 
-def cli_seconds(name: str) -> float:
-    """Wall seconds of `opl run scenes/NAME.toml` in a fresh process, every output written."""
+def cli_seconds(name: str) -> tuple[float, float]:
+    """Wall seconds of `opl run scenes/NAME.toml` in a fresh process, every output written, and of
+    `opl play` on the trajectory.csv it wrote (the same program executed, coated and written again)."""
+    scene = str(ROOT / "scenes" / f"{name}.toml")
     with tempfile.TemporaryDirectory() as out:
         start = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "opl", "run", str(ROOT / "scenes" / f"{name}.toml"), "--out", out,
-                        "--no-progress"], check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
-        return time.perf_counter() - start
+        subprocess.run([sys.executable, "-m", "opl", "run", scene, "--out", out, "--no-progress"], check=True,
+                       cwd=ROOT, stdout=subprocess.DEVNULL)
+        run_s = time.perf_counter() - start
+        start = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "opl", "play", str(Path(out) / "trajectory.csv"), "--scene", scene,
+                        "--out", str(Path(out) / "play"), "--no-progress"], check=True, cwd=ROOT,
+                       stdout=subprocess.DEVNULL)
+        return run_s, time.perf_counter() - start
 
 
 if __name__ == "__main__":
