@@ -151,6 +151,9 @@ def test_a_run_on_two_processes_gives_the_outputs_of_one(small_scene, tmp_path):
     colours = {h: np.array(column(c[("/world/part", False)], "Mesh3D:vertex_colors"), dtype=np.uint32)
                for h, c in chunks.items()}
     np.testing.assert_array_equal(colours["1"], colours["0"])
+    from rerun.chunk import RrdReader
+
+    assert len(RrdReader(outs["1"] / "recording.rrd").blueprints()) == 1, "the layout is stored when it starts"
 
 
 def test_play_on_two_processes_gives_the_outputs_of_one(small_scene, small_run, tmp_path):
