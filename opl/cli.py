@@ -98,6 +98,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.command in ("run", "play"):
         _import_quietly("pybullet")
     try:
+        from . import trace
+
+        trace.start()
         return int(args.run(args) or 0)
     except OplError as exc:
         sys.stderr.write(f"opl: {exc}\n")

@@ -1,8 +1,8 @@
 """A timeline of a run, for finding where it waits: with OPL_TRACE=FILE in the environment, each stage
 of this process and each call either process runs for the other (`opl.workers.Helper`) appends one line
 to FILE: process id, start and end (s since the epoch, wall clock), and a label. `tools/trace.py FILE`
-prints the lines as a timeline per process. Without OPL_TRACE nothing is written (one dictionary look-up
-per call)."""
+prints the lines as a timeline per process. Each `opl` command starts the file afresh (`start`). Without
+OPL_TRACE nothing is written (one dictionary look-up per call)."""
 
 from __future__ import annotations
 
@@ -12,6 +12,19 @@ import time
 from typing import Iterator
 
 ENV = "OPL_TRACE"
+
+
+def start() -> None:
+    """Empty the trace file, if tracing, so that it holds one run (the `opl` command calls this first;
+    a library caller's spans are appended to what is there)."""
+    path = os.environ.get(ENV)
+    if path:
+        try:
+            open(path, "w").close()
+        except OSError as exc:
+            from .errors import ConfigError
+
+            raise ConfigError(f"{ENV}={path}: cannot write it ({exc.strerror})") from exc
 
 
 def record(label: str, start_s: float, end_s: float | None = None) -> None:

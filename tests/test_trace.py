@@ -40,3 +40,15 @@ def test_the_tool_prints_the_timeline_and_each_process_busy_time(tmp_path):
     assert "process 2: calls cover 1.50 s of 3.00 s" in out  # the union of overlapping spans
     missing = subprocess.run([sys.executable, str(TOOL), str(tmp_path / "none")], capture_output=True, text=True)
     assert missing.returncode == 2 and "none" in missing.stderr and "Traceback" not in missing.stderr
+
+
+def test_each_command_starts_the_file_afresh_and_a_bad_path_is_one_line(tmp_path):
+    path = tmp_path / "run.trace"
+    path.write_text("1 1.0 2.0 an earlier run\n")
+    env = dict(os.environ, OPL_TRACE=str(path))
+    done = subprocess.run([sys.executable, "-m", "opl", "spacing", "--json"], env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert "an earlier run" not in path.read_text()
+    env["OPL_TRACE"] = str(tmp_path / "no" / "such" / "folder" / "t.trace")
+    bad = subprocess.run([sys.executable, "-m", "opl", "spacing", "--json"], env=env, capture_output=True, text=True)
+    assert bad.returncode == 2 and "OPL_TRACE=" in bad.stderr and "Traceback" not in bad.stderr
