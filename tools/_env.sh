@@ -13,6 +13,11 @@ if [ ! -x "$venv/bin/python" ] || [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$
   "$venv/bin/python" -m pip install --quiet -e "$root[test]" >&2
   echo "$want" > "$stamp"
 fi
+# Byte-compile the package (only files changed since their .pyc): the editable install leaves opl/ to be
+# compiled on import, and where PYTHONDONTWRITEBYTECODE is set (this project's machines) every `opl`
+# process would compile all of it again, about 0.1 s of each start-up. Python checks each .pyc against its
+# source, so a stale one is never used.
+"$venv/bin/python" -m compileall -q "$root/opl" >/dev/null || true
 export PATH="$venv/bin:$PATH"
 export MPLBACKEND=Agg
 cd "$root"
