@@ -29,6 +29,9 @@ if TYPE_CHECKING:
 #: What `opl.plots` imports when it draws: the helper imports it ahead of the plots (`OutputFiles`).
 PLOT_IMPORTS = ("matplotlib.figure", "matplotlib.backends.backend_agg", "matplotlib.cm", "matplotlib.colors")
 
+#: Name start of an output's temporary file in the output folder, followed by the run's process id.
+TMP_PREFIX = ".opl-"
+
 _LOG_KEY = "run.execution"  # the helper's copy of the ExecutionLog
 _RECORDING_KEY = "run.recording"  # the helper's RecordingWriter
 
@@ -305,14 +308,26 @@ class OutputFiles:
         self._seen: dict[str, object] = {}
         self._pending: dict[str, tuple] = {}  # name: (Task writing it or None, temporary path)
         self._recording_tmp: Path | None = None
+        if self.out_dir.is_dir():
+            self.remove_stale(self.out_dir)
         # the outputs' libraries, imported by the helper at the end of the plan (`Helper.idle`), where this
         # process fits the speeds and sequences the patches on its own
         helper.warm(("rerun",) * self.recording + PLOT_IMPORTS)
 
+    @staticmethod
+    def remove_stale(out_dir: Path) -> None:
+        """Remove the temporary files that runs killed outright (no clean-up) left in out_dir."""
+        from .workers import alive
+
+        for path in Path(out_dir).glob(f"{TMP_PREFIX}*-*"):
+            pid = path.name[len(TMP_PREFIX):].split("-", 1)[0]
+            if pid.isdigit() and int(pid) != os.getpid() and not alive(int(pid)):
+                path.unlink(missing_ok=True)
+
     def tmp(self, name: str) -> Path:
         """The temporary path that output `name` is written to (hidden, with the name's suffix)."""
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        return self.out_dir / f".opl-{os.getpid()}-{name}"
+        return self.out_dir / f"{TMP_PREFIX}{os.getpid()}-{name}"
 
     def add(self, name: str, tmp: Path, task=None) -> None:
         """Output `name` is (or, when `task` has run, will be) at tmp."""

@@ -164,11 +164,12 @@ def _remove_stale_folders(root: str) -> None:
         if not name.startswith(FOLDER_PREFIX):
             continue
         pid = name[len(FOLDER_PREFIX):].split("-", 1)[0]
-        if pid.isdigit() and not _alive(int(pid)):
+        if pid.isdigit() and not alive(int(pid)):
             shutil.rmtree(os.path.join(root, name), ignore_errors=True)
 
 
-def _alive(pid: int) -> bool:
+def alive(pid: int) -> bool:
+    """True if a process with this id runs (someone else's included)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:

@@ -104,3 +104,19 @@ def test_the_film_picture_looks_from_the_robot_and_from_behind():
     assert behind[0] == "from behind" and behind[2] == pytest.approx(robot[2] + 180.0)
     above = SimpleNamespace(robot=SimpleNamespace(base_position_mm=(1000.0, 0.0, 2000.0)))
     assert outputs.film_view_points(above, samples) == ("iso", "iso_back")
+
+
+def test_a_new_run_removes_the_temporary_files_of_runs_killed_outright(tmp_path):
+    import subprocess
+    import sys
+
+    from opl.workers import Helper
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    stale = tmp_path / f".opl-{int(dead.stdout)}-coating.csv"
+    mine = tmp_path / f".opl-{os.getpid()}-coating.csv"
+    other = tmp_path / ".opl-notes.txt"
+    for p in (stale, mine, other):
+        p.write_text("x")
+    outputs.OutputFiles(tmp_path, Helper(), robot=None)
+    assert not stale.exists() and mine.exists() and other.exists()
