@@ -37,8 +37,8 @@ SHIPPED_URDF = Path(__file__).resolve().parent.parent / "robots" / "irb52" / "ir
 class FilmFrames:
     """The film over time: times_s (F,) and `thickness_mm` (F, n_samples), cumulative, its last frame
     final_mm (n_samples,), the film of the whole record. It is the sum of the snapshots of the record's
-    pieces (`opl.coating.split_record`), each an (F, n_samples) array or a Task of a CoatingMap with
-    snapshots (a piece the helper coated and keeps), added when first asked for: a run's recording, written
+    pieces (`opl.coating.split_record`), each an (F, n_samples) array or a Task or `Kept` of a CoatingMap
+    with snapshots (a piece the helper coated and keeps), added when first asked for: a run's recording, written
     by the helper, adds them there instead (`sum_snapshots`)."""
 
     times_s: np.ndarray
@@ -157,6 +157,18 @@ FIRST_PIECE_SHARE = 0.6
 REPLAY_FIRST_PIECE_SHARE = 0.4
 
 
+@dataclass(frozen=True)
+class Kept:
+    """A value the helper keeps (`Helper.share_call`) and sends here only when asked (`result`): the
+    helper's film piece with its 50 MB of snapshots, which only the recording (written there) needs."""
+
+    helper: Helper = field(repr=False)
+    ref: Ref
+
+    def result(self):
+        return self.helper.fetch(self.ref.key)
+
+
 def _coat_piece(record: SprayRecord, gun, samples: SurfaceSamples, mesh, times: np.ndarray) -> CoatingMap:
     return simulate_coating(gun, samples, record, occluder_mesh=mesh, snapshot_times_s=times)
 
@@ -172,7 +184,7 @@ def film_over_time(gun, samples: SurfaceSamples, record: SprayRecord, frames: in
     times (from the record's start to its end). The record is coated in two pieces (`opl.coating.split_record`
     at first_share), the first by the helper where there is one, and summed. helper_samples: a Ref to
     the helper's copy of samples, if it has one; first: the first piece, where the helper coats it already
-    (see `run_scene`): (a Task of its CoatingMap with snapshots, a Task of it without)."""
+    (see `run_scene`): (its CoatingMap with snapshots, as a Task or `Kept`, a Task of it without)."""
     times = snapshot_times(record.times_s, frames)
     helper = Helper() if helper is None else helper
     pieces = split_record(record, shares=(first_share,))
@@ -266,9 +278,9 @@ def _execute_and_coat(scene: Scene, robot, trajectory, mesh, samples_task, clock
     occluder = (np.asarray(mesh.vertices), np.asarray(mesh.faces))
 
     def coat_first(partial) -> None:  # kept where it is coated; this process fetches its film without snapshots
-        whole = helper.keep(FIRST_FILM_KEY, _coat_piece, SprayRecord.from_execution_log(partial), scene.gun,
-                            Ref(SAMPLES_KEY), occluder, snapshot_times(trajectory.time_s, film_frames))
-        first.append((whole, helper.submit(_without_snapshots, Ref(FIRST_FILM_KEY))))
+        ref = helper.share_call(FIRST_FILM_KEY, _coat_piece, SprayRecord.from_execution_log(partial), scene.gun,
+                                Ref(SAMPLES_KEY), occluder, snapshot_times(trajectory.time_s, film_frames))
+        first.append((Kept(helper, ref), helper.submit(_without_snapshots, ref)))
 
     with stage("execution", clock, show_progress) as progress:
         log = execute(robot, trajectory, part_mesh=mesh, checkpoint=None if cut is None else (cut, coat_first))

@@ -98,8 +98,24 @@ class Ref:
     key: str
 
 
+@dataclass(frozen=True)
+class _Failed:
+    """What a `share_call` left under its key when building the value raised: later calls that name the
+    key raise that error, as raised."""
+
+    error: BaseException
+
+
 def _resolve(values, shared: dict[str, Any]):
-    return [shared[v.key] if isinstance(v, Ref) else v for v in values]
+    out = [shared[v.key] if isinstance(v, Ref) else v for v in values]
+    for value in out:
+        if isinstance(value, _Failed):
+            raise value.error
+    return out
+
+
+def _identity(value):
+    return value
 
 
 def _name(fn: Callable) -> str:
@@ -139,7 +155,10 @@ def _serve(folder: str) -> None:
 
 def _store_call(key: str, fn: Callable, packed: bytes) -> None:
     with span(f"helper {_name(fn)}"):
-        _SHARED[key] = fn(*_resolve(_unpack(packed), _SHARED))
+        try:
+            _SHARED[key] = fn(*_resolve(_unpack(packed), _SHARED))
+        except Exception as exc:  # noqa: BLE001 - raised again by the calls that use the value
+            _SHARED[key] = _Failed(exc)
 
 
 def _warm(modules: Sequence[str]) -> None:
@@ -284,6 +303,11 @@ class Helper:
         task = self.submit(_keep_call, key, fn, *args)
         task._keeps = key
         return task
+
+    def fetch(self, key: str):
+        """The value kept under key (`share_call`, `keep`): the helper's, sent here (in call order), or
+        this process's own where there is no helper."""
+        return self.submit(_identity, Ref(key)).result()
 
     def drop(self, key: str, fn: Callable | None = None) -> None:
         """Forget key in both processes; where the value was built, fn(value) is called on it first (in

@@ -126,6 +126,17 @@ def test_keep_names_its_value_by_ref_and_drop_closes_it_where_it_was_built(helpe
     assert (tmp_path / "here.txt").read_text().split() == [str(os.getpid())]
 
 
+def test_fetch_brings_a_kept_value_here_and_a_failed_build_raises_where_it_is_used(helper):
+    helper.share_call("squares", np.square, np.arange(4))
+    assert np.array_equal(helper.fetch("squares"), [0, 1, 4, 9])
+    helper.share_call("broken", fail, "cannot build it")
+    with pytest.raises(PlanningError, match="cannot build it"):
+        helper.submit(echo, Ref("broken")).result()
+    serial = Helper()
+    serial.share_call("squares", np.square, np.arange(3))
+    assert np.array_equal(serial.fetch("squares"), [0, 1, 4])
+
+
 def test_big_arrays_cross_bitwise_and_leave_no_files(helper):
     big = np.random.default_rng(1).normal(size=(3, BIG_ARRAY_BYTES // 8 + 7))
     fortran = np.asfortranarray(np.arange(BIG_ARRAY_BYTES // 4, dtype=np.int32).reshape(-1, 4))
