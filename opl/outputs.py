@@ -282,7 +282,9 @@ def _finish_recording(writer, samples, times_s: np.ndarray, final_mm: np.ndarray
     with snapshots, the helper's own first piece) and close the file."""
     from .pipeline import sum_snapshots
 
-    film = sum_snapshots(final_mm, [p if isinstance(p, np.ndarray) else p.snapshots for p in pieces])
+    arrays = [p if isinstance(p, np.ndarray) else p.snapshots for p in pieces]
+    sent = [i for i, p in enumerate(pieces) if isinstance(p, np.ndarray)]  # unpacked for this call: ours
+    film = sum_snapshots(final_mm, arrays, into=sent[0] if sent else None)  # not into the kept piece
     path = writer.finish(times_s, vertex_film(samples, film), film)
     with open(path, "rb") as fh:
         os.fsync(fh.fileno())

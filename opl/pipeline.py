@@ -51,9 +51,18 @@ class FilmFrames:
                                              for p in self.pieces])
 
 
-def sum_snapshots(final_mm: np.ndarray, pieces) -> np.ndarray:
-    """(F, n) film frames: the pieces' (F, n) snapshots added in order, the last frame set to final_mm."""
-    snaps = np.add(pieces[0], pieces[1]) if len(pieces) > 1 else np.array(pieces[0], dtype=float)
+def sum_snapshots(final_mm: np.ndarray, pieces, into: int | None = None) -> np.ndarray:
+    """(F, n) film frames: the pieces' (F, n) snapshots added in order, the last frame set to final_mm.
+    into: the index of one of two pieces (a float array the caller owns) to add into, in place, instead
+    of into a new array (the same values: adding two is commutative)."""
+    if into is not None and len(pieces) == 2 and isinstance(pieces[into], np.ndarray) \
+            and pieces[into].dtype == float and pieces[into].flags.writeable:
+        snaps = pieces[into]
+        snaps += pieces[1 - into]
+    elif len(pieces) > 1:
+        snaps = np.add(pieces[0], pieces[1])
+    else:
+        snaps = np.array(pieces[0], dtype=float)
     for p in pieces[2:]:
         snaps += p
     snaps[-1] = final_mm

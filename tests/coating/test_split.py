@@ -91,3 +91,9 @@ def test_film_frames_of_two_pieces_are_the_whole_records_snapshots():
     a, b = np.ones((3, 4)), np.arange(12.0).reshape(3, 4)
     np.testing.assert_array_equal(sum_snapshots(np.full(4, 7.0), [a, b]), np.r_[a[:2] + b[:2], [[7.0] * 4]])
     np.testing.assert_array_equal(sum_snapshots(np.zeros(4), [a])[:2], a[:2])
+    rng = np.random.default_rng(2)
+    x, y = rng.random((5, 6)), rng.random((5, 6))
+    fresh = sum_snapshots(np.ones(6), [x, y])
+    kept = x.copy()
+    into = sum_snapshots(np.ones(6), [kept, y.copy()], into=1)  # into the second, which the caller owns
+    assert into.tobytes() == fresh.tobytes() and np.array_equal(kept, x), "the same bits; the other piece kept"
