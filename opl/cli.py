@@ -56,8 +56,38 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
+#: The distributions whose versions decide OPL's numbers, as `opl --version` lists them for a bug report.
+VERSIONED = ("numpy", "scipy", "trimesh", "pybullet", "rerun-sdk", "toppra", "ruckig", "embreex")
+
+
+def version_text() -> str:
+    """`opl <version>`, then `<name> <version>` (or `<name> not installed`) for each of VERSIONED."""
+    from importlib import metadata
+
+    from . import __version__
+
+    lines = [f"opl {__version__}"]
+    for name in VERSIONED:
+        try:
+            lines.append(f"{name} {metadata.version(name)}")
+        except metadata.PackageNotFoundError:
+            lines.append(f"{name} not installed")
+    return "\n".join(lines) + "\n"
+
+
+class _Version(argparse.Action):
+    def __init__(self, option_strings, dest, **kwargs):
+        super().__init__(option_strings, dest, nargs=0, help="print the versions of opl and of the "
+                         "libraries that compute its results, then exit")
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        sys.stdout.write(version_text())
+        raise SystemExit(0)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="opl", description="Offline programming for spray-painting robots.")
+    parser.add_argument("--version", action=_Version)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name in COMMANDS:
         try:

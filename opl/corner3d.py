@@ -723,7 +723,9 @@ def edge_strokes(
     # positions along the edge, moving along +y of each gun frame
     y_world = rot[:, 1]
     forward = (b - a) @ y_world >= 0
-    s_along = np.linspace(0.0, length, max(int(math.ceil(length / step_mm)) + 1, 2))
+    # at most step_mm apart; the relative slack keeps an edge that is a whole number of steps long (to
+    # rounding) from gaining one pose, which would shrink every step by 1/n
+    s_along = np.linspace(0.0, length, max(int(math.ceil(length / step_mm * (1.0 - 1e-12))) + 1, 2))
     start = a if forward else b
     segments = []
     for i, st in enumerate(strokes):

@@ -283,7 +283,7 @@ class EdgeSet:
     def world_strokes(self, step_mm: float, patch: int, first_line: int) -> list[Stroke]:
         """The set's strokes as planner strokes (kind "edge") along the edge in the world, in set order."""
         e = self.edge
-        n = max(int(math.ceil((e.length_mm + 2.0 * self.extend_mm) / step_mm)) + 1, 2)
+        n = max(int(math.ceil((e.length_mm + 2.0 * self.extend_mm) / step_mm * (1.0 - 1e-12))) + 1, 2)
         s = np.linspace(-self.extend_mm, e.length_mm + self.extend_mm, n)
         along = e.start_mm[None, :] + s[:, None] * e.direction[None, :]
         out = []
