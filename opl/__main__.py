@@ -1,3 +1,3 @@
-from .cli import main
+from opl.cli import main
 
 raise SystemExit(main())

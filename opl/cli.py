@@ -45,7 +45,7 @@ def _keep_freed_memory() -> None:
 
 _keep_freed_memory()
 
-from .errors import OplError  # noqa: E402
+from opl.errors import OplError  # noqa: E402
 
 COMMANDS = ("spacing", "plan", "run", "play", "view", "corner")
 
@@ -64,7 +64,7 @@ def version_text() -> str:
     """`opl <version>`, then `<name> <version>` (or `<name> not installed`) for each of VERSIONED."""
     from importlib import metadata
 
-    from . import __version__
+    from opl import __version__
 
     lines = [f"opl {__version__}"]
     for name in VERSIONED:
@@ -128,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command in ("run", "play"):
         _import_quietly("pybullet")
     try:
-        from . import trace
+        from opl import trace
 
         trace.start()
         return int(args.run(args) or 0)

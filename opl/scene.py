@@ -18,8 +18,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from .errors import ConfigError
-from .gun import GUN_PRESETS, MODEL_KINDS, EllipticalBetaGun, GunModel, ParabolicGun
+from opl.errors import ConfigError
+from opl.gun.models import GUN_PRESETS, MODEL_KINDS, EllipticalBetaGun, GunModel, ParabolicGun
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb")
 UNITS_MM = {"mm": 1.0, "m": 1000.0}
@@ -94,16 +94,16 @@ class PlanningSpec:
     max_patches, patch_cost_rad: the "auto" enumeration K = 1..max_patches minimising
     flatness (area-weighted mean normal deviation, rad) + patch_cost_rad * number of patches.
     curvature_weight_mm: A in Q_i = 1 + A |K_i + H_i|; normal_weight: weight of the normal term of the
-    curvature-aware K-means (see opl.segmentation). sequencing: "aco" | "exact" | "greedy";
+    curvature-aware K-means (see opl.planning.segmentation). sequencing: "aco" | "exact" | "greedy";
     sequencing_cost: "distance" | "time" (time needs a cost injected by the caller). seed: RNG seed.
-    spacing_method: "periodic" | "seed" (opl.spacing); spacing_tolerance: the film ripple the periodic
+    spacing_method: "periodic" | "seed" (opl.gun.spacing); spacing_tolerance: the film ripple the periodic
     raster's spacing may have (relative, +-; None = half the coating tolerance, leaving the other half to
     edges, curvature and blending at borders); v_max_mm_s: tool speed cap (inf = none).
     step_mm: resampling step along strokes. direction_step_rad: sweep of raster directions over [0, pi)
     (the principal axes are always tried). patterns: connection patterns tried. projection: "best-fit"
     plane, the paper's largest "coordinate" plane, or "both". edge_overspray_along_mm /
     edge_overspray_across_mm: stroke extension past a free edge along / raster margin across ("auto":
-    footprint half-length / effective half-width - spacing, see opl.raster). sharp_edge_rad: a border between two patches
+    footprint half-length / effective half-width - spacing, see opl.planning.raster). sharp_edge_rad: a border between two patches
     whose faces meet at a larger angle is treated as a free edge. normal_smoothing_mm: radius of the
     gun-axis smoothing (None = footprint half-width). time_slack: candidates within this fraction of the
     fastest compete on G. score_weights: (w1, w2, w3) of G. home_mm: the gun's home point.
@@ -112,7 +112,7 @@ class PlanningSpec:
     surface_spacing: space the raster lines w apart along the surface across the strokes (true) or
     along the projection plane (false, the paper's way). edge_strokes: spray the sharp external edges
     between painted faces (dihedral at most edge_dihedral_max_rad, at least edge_min_length_mm long) with
-    opl.corner3d's variable-tilt strokes (opl.edges).
+    opl.studies.corner3d's variable-tilt strokes (opl.planning.edges).
     """
 
     segmentation: str = "planar"
@@ -153,7 +153,7 @@ class PlanningSpec:
     edge_min_length_mm: float = 100.0
 
 
-#: The dihedral angles the edge strokes are modelled for (opl.corner3d.DIHEDRAL_RANGE_DEG).
+#: The dihedral angles the edge strokes are modelled for (opl.studies.corner3d.DIHEDRAL_RANGE_DEG).
 EDGE_DIHEDRAL_RANGE_DEG = (60.0, 150.0)
 
 

@@ -22,7 +22,7 @@ def start() -> None:
         try:
             open(path, "w").close()
         except OSError as exc:
-            from .errors import ConfigError
+            from opl.errors import ConfigError
 
             raise ConfigError(f"{ENV}={path}: cannot write it ({exc.strerror})") from exc
 

@@ -33,8 +33,8 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from . import trace
-from .trace import span
+from opl import trace
+from opl.trace import span
 
 #: Arrays of at least this many bytes travel between the processes as files in shared memory
 #: (/dev/shm), not through the pipe: 80 MB of film frames take 0.03 s that way against 0.25 s.

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from opl.deposition import deposition_rate, gun_frame
-from opl.gun import GUN_PRESETS
+from opl.gun.deposition import deposition_rate, gun_frame
+from opl.gun.models import GUN_PRESETS
 
 GUN = GUN_PRESETS["gasparetto2010"]
 

@@ -7,7 +7,7 @@ import pytest
 from scipy.integrate import dblquad, quad
 
 from opl.errors import ConfigError
-from opl.gun import GUN_PRESETS, EllipticalBetaGun, ParabolicGun, gun_preset
+from opl.gun.models import GUN_PRESETS, EllipticalBetaGun, ParabolicGun, gun_preset
 
 GUNS = [GUN_PRESETS["gasparetto2010"], GUN_PRESETS["paper_corner"],
         EllipticalBetaGun(qu_mm_s=1.0, a_mm=80.0, b_mm=60.0, b1=1.0, b2=1.5, standoff_mm=150.0)]

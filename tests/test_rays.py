@@ -1,11 +1,11 @@
-"""opl.rays.first_hits against trimesh's own first-hit casts (the same Embree scene, so bitwise equal)."""
+"""opl.geometry.rays.first_hits against trimesh's own first-hit casts (the same Embree scene, so bitwise equal)."""
 
 import gc
 
 import numpy as np
 import trimesh
 
-from opl import rays
+from opl.geometry import rays
 
 
 def _rays(rng, n, mesh):

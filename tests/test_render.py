@@ -1,10 +1,10 @@
-"""opl.render: the z-buffered triangle rasteriser behind the film pictures, against exact pixel counts."""
+"""opl.review.render: the z-buffered triangle rasteriser behind the film pictures, against exact pixel counts."""
 
 import numpy as np
 import pytest
 import trimesh
 
-from opl import render
+from opl.review import render
 from opl.errors import GeometryError
 
 RED, BLUE = (1.0, 0.0, 0.0), (0.0, 0.0, 1.0)

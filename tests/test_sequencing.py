@@ -1,4 +1,4 @@
-"""Patch order (opl.sequencing): exact DP against brute force, colony against the exact optimum."""
+"""Patch order (opl.planning.sequencing): exact DP against brute force, colony against the exact optimum."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import itertools
 import numpy as np
 import pytest
 
-from opl import sequencing as seq
+from opl.planning import sequencing as seq
 from opl.errors import ConfigError, GeometryError, OplError
-from opl.sequencing import ColonyParams, Sequence, cost_matrix, distance_cost, sequence_patches
+from opl.planning.sequencing import ColonyParams, Sequence, cost_matrix, distance_cost, sequence_patches
 
 
 def random_patches(rng: np.random.Generator, n: int, kind: str = "uniform") -> np.ndarray:

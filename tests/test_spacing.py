@@ -5,8 +5,8 @@ import pytest
 from scipy.optimize import minimize_scalar
 
 from opl.errors import ConfigError
-from opl.gun import GUN_PRESETS
-from opl.spacing import (
+from opl.gun.models import GUN_PRESETS
+from opl.gun.spacing import (
     optimise_spacing,
     periodic_spacing,
     raster_profile,

@@ -5,7 +5,7 @@ import pytest
 import trimesh
 
 from opl.errors import GeometryError
-from opl.surface import (
+from opl.geometry.curvature import (
     PAPER_CUSHION_PARAMS,
     fit_rational_surface,
     graph_curvature,

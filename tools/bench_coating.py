@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Benchmark the film engine (opl.coating) against a straightforward per-pose numpy loop.
+"""Benchmark the film engine (opl.coating.engine) against a straightforward per-pose numpy loop.
 
 The loop evaluates `deposition_rate` for every sample at every quadrature pose (the engine's own
 sub-steps, so both integrate the same sum) with no culling and no occlusion. Scenes:
@@ -40,7 +40,7 @@ from scipy.spatial.transform import Rotation  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from opl.coating import (  # noqa: E402
+from opl.coating.engine import (  # noqa: E402
     BulletOccluder,
     EmbreeOccluder,
     SprayRecord,
@@ -48,10 +48,10 @@ from opl.coating import (  # noqa: E402
     simulate_coating,
     spray_quadrature,
 )
-from opl.deposition import deposition_rate, gun_frame  # noqa: E402
-from opl.gun import GUN_PRESETS  # noqa: E402
-from opl.surface import PAPER_CUSHION_PARAMS, rational_surface  # noqa: E402
-from opl.surface_samples import max_edge_for_gun, sample_surface  # noqa: E402
+from opl.gun.deposition import deposition_rate, gun_frame  # noqa: E402
+from opl.gun.models import GUN_PRESETS  # noqa: E402
+from opl.geometry.curvature import PAPER_CUSHION_PARAMS, rational_surface  # noqa: E402
+from opl.geometry.samples import max_edge_for_gun, sample_surface  # noqa: E402
 
 GUN = GUN_PRESETS["gasparetto2010"]
 RATE_HZ = 250.0

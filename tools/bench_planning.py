@@ -22,11 +22,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from opl.deposition import deposition_rate  # noqa: E402
-from opl.part import load_part  # noqa: E402
-from opl.planner import plan  # noqa: E402
+from opl.gun.deposition import deposition_rate  # noqa: E402
+from opl.geometry.part import load_part  # noqa: E402
+from opl.planning.planner import plan  # noqa: E402
 from opl.scene import load_scene  # noqa: E402
-from opl.segmentation import METHODS, flatness, segment  # noqa: E402
+from opl.planning.segmentation import METHODS, flatness, segment  # noqa: E402
 
 
 def film(pl, step_mm: float = 3.0) -> np.ndarray:

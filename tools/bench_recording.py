@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from opl.plots import plot_part_film, plot_thickness_histogram
-from opl.recording import BoxShape, CylinderShape, LinkTrack, RecordingData, vertex_areas, write_recording
+from opl.review.plots import plot_part_film, plot_thickness_histogram
+from opl.review.recording import BoxShape, CylinderShape, LinkTrack, RecordingData, vertex_areas, write_recording
 
 
 def grid(n_vertices: int):

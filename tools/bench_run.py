@@ -10,7 +10,7 @@ as `opl run SCENE --out TMP --no-progress` in a fresh process (start-up, imports
 included: the `cli_s` column), and the trajectory.csv it wrote is replayed with `opl play` (`play_s`);
 --no-cli skips both.
 
-Scenes with sharp external edges (opl.edges, the scene's [planning] edge_dihedral_max_deg) also get the
+Scenes with sharp external edges (opl.planning.edges, the scene's [planning] edge_dihedral_max_deg) also get the
 film within the band of EDGE_BAND_MM beside those edges ("edge band"); --edge-strokes overrides the
 scenes' `edge_strokes` key, to compare the two.
 """
@@ -38,8 +38,8 @@ def main(argv: list[str]) -> int:
     from opl.cli import _import_quietly
 
     _import_quietly("pybullet")
-    from opl.edges import faces_near_edges, sharp_edges
-    from opl.pipeline import run_scene
+    from opl.planning.edges import faces_near_edges, sharp_edges
+    from opl.run.pipeline import run_scene
     from opl.scene import load_scene
     from opl.workers import Helper
 

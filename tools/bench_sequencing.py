@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from opl.sequencing import COLONY_PRESETS, ColonyParams, cost_matrix, sequence_patches
+from opl.planning.sequencing import COLONY_PRESETS, ColonyParams, cost_matrix, sequence_patches
 
 
 def patches(rng: np.random.Generator, n: int, kind: str) -> np.ndarray:

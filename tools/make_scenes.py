@@ -30,7 +30,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from opl.surface import PAPER_CUSHION_PARAMS, rational_surface  # noqa: E402
+from opl.geometry.curvature import PAPER_CUSHION_PARAMS, rational_surface  # noqa: E402
 
 CUSHION_DEPTH_MM = 500.0  # the paper's y range, 5..55 cm
 CUSHION_WIDTH_MM = 400.0  # the paper's x range, 5..45 cm

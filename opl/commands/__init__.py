@@ -1,1 +1,8 @@
-"""CLI subcommands: each module has `add_parser(subparsers)` (which sets `run`) and a `run(args)`."""
+"""The `opl` subcommands: one module each, with `add_parser(sub)` and `run(args)`."""
+
+
+def import_stages() -> None:
+    """Import the modules of every stage (the robot's are imported when first used)."""
+    from opl.robot import collision, execution, kinematics, timing  # noqa: F401
+    from opl.review import plots, render  # noqa: F401
+    from opl.run import outputs  # noqa: F401

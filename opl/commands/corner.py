@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 import math
 
-from ..errors import ConfigError
-from ..gun import GUN_PRESETS, gun_preset
+from opl.errors import ConfigError
+from opl.gun.models import GUN_PRESETS, gun_preset
 
 
 def add_parser(sub) -> None:
@@ -24,7 +24,7 @@ def add_parser(sub) -> None:
 
 
 def _check(args) -> None:
-    from ..corner3d import check_dihedral_deg
+    from opl.studies.corner3d import check_dihedral_deg
 
     check_dihedral_deg(args.angle_deg, "--angle-deg")
     if not (math.isfinite(args.target_mm) and args.target_mm > 0):
@@ -43,12 +43,12 @@ def run(args) -> int:
     _check(args)
     if args.paper:
         return _run_paper(args)
-    from ..corner3d import make_study, run_strategies
+    from opl.studies.corner3d import make_study, run_strategies
 
     study = make_study(gun_preset(args.gun), args.angle_deg, args.target_mm, band_mm=args.band_mm)
     results = run_strategies(study, seed=args.seed, method=args.optimiser)
     if args.plot:
-        from ..corner_plot import plot_corner
+        from opl.review.corner_plot import plot_corner
 
         plot_corner(study, results, args.plot)
     out = {
@@ -97,7 +97,7 @@ def format_table(study, results) -> str:
 
 
 def _run_paper(args) -> int:
-    from ..corner import PAPER_DEVIATION, PAPER_HEIGHTS_MM, PaperCornerCase, solve_paper_corner
+    from opl.studies.corner2d import PAPER_DEVIATION, PAPER_HEIGHTS_MM, PaperCornerCase, solve_paper_corner
 
     result = solve_paper_corner(PaperCornerCase(), method=args.optimiser, seed=args.seed)
     out = result.as_dict()

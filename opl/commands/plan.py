@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_open, atomic_path
-from ..errors import ConfigError
+from opl.io.atomic import atomic_open, atomic_path
+from opl.errors import ConfigError
 
 CSV_COLUMNS = ("segment", "kind", "patch", "stroke", "point", "x_mm", "y_mm", "z_mm", "qx", "qy", "qz", "qw",
                "spray_x", "spray_y", "spray_z", "speed_mm_s", "gun_on")
@@ -77,7 +77,7 @@ def read_toolpath_csv(path):
     """Read a toolpath.csv back into a ToolPath (ConfigError naming the file and line on bad input)."""
     from scipy.spatial.transform import Rotation
 
-    from ..toolpath import SEGMENT_KINDS, Segment, ToolPath
+    from opl.toolpath import SEGMENT_KINDS, Segment, ToolPath
 
     path = Path(path)
     try:
@@ -118,7 +118,7 @@ def read_toolpath_csv(path):
 
 def _colors(ids) -> np.ndarray:
     try:
-        from ..recording import patch_colors
+        from opl.review.recording import patch_colors
     except ImportError:  # pragma: no cover
         ids = np.asarray(ids)
         h = (ids * 0.618033988749895) % 1.0
@@ -204,8 +204,8 @@ def _clean(o):
 
 
 def run(args) -> int:
-    from ..planner import plan
-    from ..scene import load_scene
+    from opl.planning.planner import plan
+    from opl.scene import load_scene
 
     scene = load_scene(args.scene)
     out = Path(args.out) if args.out else Path("out") / scene.name

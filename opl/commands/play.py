@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..errors import ConfigError
+from opl.errors import ConfigError
 
 
 def add_parser(sub) -> None:
@@ -18,12 +18,14 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from ..outputs import OutputFiles, write_outputs
-    from ..pipeline import import_stages, replay, robot_for
-    from ..report import build_replay_report
-    from ..robot.trajectory_csv import read_trajectory_csv
-    from ..scene import load_scene
-    from ..workers import Helper
+    from opl.run.outputs import OutputFiles, write_outputs
+    from opl.robot.model import robot_for
+    from opl.commands import import_stages
+    from opl.run.pipeline import replay
+    from opl.review.report import build_replay_report
+    from opl.io.trajectory_csv import read_trajectory_csv
+    from opl.scene import load_scene
+    from opl.workers import Helper
 
     scene = load_scene(args.scene)
     out_dir = Path(args.out) if args.out else Path("out") / scene.name / "play"

@@ -6,8 +6,8 @@ import sys
 import time
 from pathlib import Path
 
-from .. import trace
-from ..errors import ConfigError
+from opl import trace
+from opl.errors import ConfigError
 
 
 def add_parser(sub) -> None:
@@ -63,18 +63,19 @@ def summary_lines(report: dict, out_dir: Path, whole_run_s: float | None = None)
 
 
 def run(args) -> int:
-    from ..cli import STARTED_S
-    from ..outputs import write_outputs
-    from ..pipeline import run_scene
-    from ..scene import load_scene
+    from opl.cli import STARTED_S
+    from opl.run.outputs import write_outputs
+    from opl.run.pipeline import run_scene
+    from opl.scene import load_scene
 
     scene = load_scene(args.scene)
     out_dir = Path(args.out) if args.out else Path("out") / scene.name
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError(f"--out {out_dir}: exists and is not a folder")
-    from ..outputs import OutputFiles
-    from ..pipeline import import_stages, robot_for
-    from ..workers import Helper
+    from opl.run.outputs import OutputFiles
+    from opl.robot.model import robot_for
+    from opl.commands import import_stages
+    from opl.workers import Helper
 
     import_stages()  # first, so that the helper inherits the modules instead of importing them again
     with Helper.start() as helper:  # the second core: forked now, before any Embree or PyBullet state
@@ -94,7 +95,7 @@ def run(args) -> int:
     for u in report["unreachable_strokes"][:10]:
         print(f"  unreachable: {u['reason']}", file=sys.stderr)
     if args.spawn and "recording.rrd" in written:
-        from .view import viewer_command
+        from opl.commands.view import viewer_command
         import subprocess
 
         subprocess.Popen(viewer_command(written["recording.rrd"], False, None))

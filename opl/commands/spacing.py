@@ -5,9 +5,9 @@ from __future__ import annotations
 import json
 import math
 
-from ..errors import ConfigError
-from ..gun import GUN_PRESETS, gun_preset
-from ..spacing import optimise_spacing
+from opl.errors import ConfigError
+from opl.gun.models import GUN_PRESETS, gun_preset
+from opl.gun.spacing import optimise_spacing
 
 PAPER_SEED = {"w_mm": 131.5, "sse_mm2": 0.015}
 
@@ -36,7 +36,7 @@ def run(args) -> int:
         raise ConfigError(f"--target-mm {args.target_mm!r} must be > 0")
     result = optimise_spacing(gun, args.target_mm, args.method, args.tolerance, args.v_max_mm_s)
     if args.plot:
-        from ..spacing_plot import plot_spacing
+        from opl.review.spacing_plot import plot_spacing
 
         plot_spacing(gun, result, args.plot)
     out = {"gun": gun.name, **result.as_dict()}

@@ -11,7 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from ..errors import ConfigError
+from opl.errors import ConfigError
 
 
 def add_parser(sub) -> None:

@@ -158,3 +158,17 @@ def irb52(base_position_mm=(0.0, 0.0, 0.0)) -> RobotModel:
         home_q_rad=HOME_Q_RAD.copy(),
         base_position_mm=np.asarray(base_position_mm, dtype=float),
     )
+
+
+def robot_for(scene) -> RobotModel:
+    """The robot model of an `opl.scene.Scene`. Only the shipped IRB 52 model is supported."""
+    urdf = scene.robot.urdf
+    if urdf is not None:
+        if not Path(urdf).is_file():
+            raise ConfigError(f"{scene.source}: [robot] urdf = {str(urdf)!r}: file not found")
+        if Path(urdf).resolve() != URDF_PATH:
+            raise ConfigError(
+                f"{scene.source}: [robot] urdf = {str(urdf)!r}: only the shipped robots/irb52/irb52.urdf is "
+                "supported (its limits and kinematics live in opl/robot/model.py)"
+            )
+    return irb52(scene.robot.base_position_mm)

@@ -15,9 +15,9 @@ import numpy as np
 import pybullet as pb
 from scipy.spatial.transform import Rotation
 
-from ..errors import ConfigError
-from .bullet import BulletWorld
-from .model import RobotModel
+from opl.errors import ConfigError
+from opl.robot.bullet import BulletWorld
+from opl.robot.model import RobotModel
 
 M_TO_MM = 1000.0
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from opl.coating import SprayRecord
-from opl.deposition import gun_frame
+from opl.coating.engine import SprayRecord
+from opl.gun.deposition import gun_frame
 
 
 def plane_mesh(x0: float, x1: float, y0: float, y1: float, z: float = 0.0, up: bool = True) -> trimesh.Trimesh:

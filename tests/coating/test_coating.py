@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import trimesh
 
-import opl.coating as coating
-from opl.coating import (
+import opl.coating.engine as coating
+from opl.coating.engine import (
     CoatingMap,
     SprayRecord,
     film_statistics,
@@ -17,10 +17,10 @@ from opl.coating import (
     spray_quadrature,
     unoccludable_faces,
 )
-from opl.deposition import deposition_rate, gun_frame
+from opl.gun.deposition import deposition_rate, gun_frame
 from opl.errors import ConfigError, GeometryError
-from opl.gun import GUN_PRESETS
-from opl.surface_samples import max_edge_for_gun, sample_surface
+from opl.gun.models import GUN_PRESETS
+from opl.geometry.samples import max_edge_for_gun, sample_surface
 
 from .helpers import line_record, plane_mesh, raster_record
 
@@ -352,7 +352,7 @@ def test_a_separate_occluder_mesh_blocks_paint_on_the_part():
     assert open_air.rays_cast == 0 and (open_air.thickness_mm > 0).all()
     fixture = trimesh.creation.box(bounds=[[-200, -200, 99], [200, 200, 101]])  # a shield over the part
     shielded = simulate_coating(BETA, samples, record, occluder_mesh=fixture)
-    assert (shielded.thickness_mm == 0).all()  # certified hidden (opl.visibility): the shield's top crosses every segment
+    assert (shielded.thickness_mm == 0).all()  # certified hidden (opl.geometry.visibility): the shield's top crosses every segment
     assert shielded.transfer_efficiency == 0.0
 
 

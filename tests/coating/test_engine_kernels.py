@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from opl.coating import _Engine, _exp_rotation, _log_rotation, _nearest_rotation, spray_quadrature
-from opl.deposition import rate_in_gun_frame
-from opl.gun import GUN_PRESETS, EllipticalBetaGun, ParabolicGun
-from opl.surface_samples import sample_surface
+from opl.coating.engine import _Engine, _exp_rotation, _log_rotation, _nearest_rotation, spray_quadrature
+from opl.gun.deposition import rate_in_gun_frame
+from opl.gun.models import GUN_PRESETS, EllipticalBetaGun, ParabolicGun
+from opl.geometry.samples import sample_surface
 
 from .helpers import line_record, plane_mesh
 

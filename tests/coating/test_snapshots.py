@@ -2,9 +2,9 @@
 
 import numpy as np
 
-from opl.coating import SprayRecord, simulate_coating
-from opl.gun import GUN_PRESETS
-from opl.surface_samples import sample_surface
+from opl.coating.engine import SprayRecord, simulate_coating
+from opl.gun.models import GUN_PRESETS
+from opl.geometry.samples import sample_surface
 
 import trimesh
 

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from opl.coating import SprayRecord, coating_sum, record_cuts, simulate_coating, split_record
-from opl.gun import GUN_PRESETS
-from opl.surface_samples import sample_surface
+from opl.coating.engine import SprayRecord, coating_sum, record_cuts, simulate_coating, split_record
+from opl.gun.models import GUN_PRESETS
+from opl.geometry.samples import sample_surface
 
 GUN = GUN_PRESETS["gasparetto2010"]
 
@@ -72,10 +72,11 @@ def test_cuts_at_given_shares_of_the_spray_time():
 
 
 def test_film_frames_of_two_pieces_are_the_whole_records_snapshots():
-    """`opl.pipeline.film_over_time` coats the record in two pieces (the first by the helper where there
+    """`opl.run.pipeline.film_over_time` coats the record in two pieces (the first by the helper where there
     is one) and keeps their snapshots apart; its frames, added up when asked for, are the whole record's
     snapshots, the last one its final film; a Task piece (the helper's) is fetched for that."""
-    from opl.pipeline import FilmFrames, film_over_time, sum_snapshots
+    from opl.coating.film import FilmFrames, sum_snapshots
+    from opl.run.pipeline import film_over_time
     from opl.workers import Helper
 
     samples = sample_surface(trimesh.creation.box((700.0, 600.0, 2.0)), 10.0)

@@ -3,8 +3,8 @@ import pytest
 import trimesh
 
 from opl.errors import ConfigError, GeometryError
-from opl.gun import GUN_PRESETS
-from opl.surface_samples import max_edge_for_gun, sample_surface
+from opl.gun.models import GUN_PRESETS
+from opl.geometry.samples import max_edge_for_gun, sample_surface
 
 from .helpers import plane_mesh
 

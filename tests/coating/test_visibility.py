@@ -1,4 +1,4 @@
-"""Visibility certificates (opl.visibility) against exact double-precision segment tests: terrain pieces of
+"""Visibility certificates (opl.geometry.visibility) against exact double-precision segment tests: terrain pieces of
 small meshes, (key pose, leaf) verdicts on shadowing geometry (a plate over a floor, a wall beside a
 curved sheet, the scenes' seat), and the engine's film with and without certificates."""
 
@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 import trimesh
 
-import opl.coating as coating
-from opl.coating import RAY_END_MARGIN_MM, _SampleTree, simulate_coating
-from opl.deposition import gun_frame
-from opl.gun import GUN_PRESETS
-from opl.surface_samples import max_edge_for_gun, sample_surface
-from opl.visibility import HIDDEN, UNCERTAIN, VISIBLE, build_occluders, certify, leaves_on_pieces
+import opl.coating.engine as coating
+from opl.coating.engine import RAY_END_MARGIN_MM, _SampleTree, simulate_coating
+from opl.gun.deposition import gun_frame
+from opl.gun.models import GUN_PRESETS
+from opl.geometry.samples import max_edge_for_gun, sample_surface
+from opl.geometry.visibility import HIDDEN, UNCERTAIN, VISIBLE, build_occluders, certify, leaves_on_pieces
 
 from .helpers import line_record, plane_mesh, raster_record
 

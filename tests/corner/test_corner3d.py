@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from opl.corner3d import (
+from opl.studies.corner3d import (
     EDGE,
     CornerStroke,
     ExternalCorner,
@@ -19,9 +19,9 @@ from opl.corner3d import (
     stroke_film_sampled,
     stroke_films,
 )
-from opl.deposition import deposition_rate
+from opl.gun.deposition import deposition_rate
 from opl.errors import ConfigError, GeometryError
-from opl.gun import GUN_PRESETS
+from opl.gun.models import GUN_PRESETS
 
 BETA = GUN_PRESETS["gasparetto2010"]
 PARABOLIC = GUN_PRESETS["paper_corner"]
@@ -194,7 +194,7 @@ def test_edge_strokes_in_the_world_reproduce_the_section_film():
             aim = seg.positions_mm[0] + st.standoff_mm * r[:, 2]
             off = aim - origin
             np.testing.assert_allclose(off - np.dot(off, d) * d, 0.0, atol=1e-9)
-    # film at the middle of the edge on both faces: world poses through opl.deposition vs the section model
+    # film at the middle of the edge on both faces: world poses through opl.gun.deposition vs the section model
     mid = origin + 0.5 * length * d
     u = np.array([10.0, 120.0, 250.0])
     t1, t2 = rot @ [-1.0, 0, 0], rot @ [0, 0, -1.0]

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from opl.corner import de_minimise, pso_minimise
+from opl.studies.corner2d import de_minimise, pso_minimise
 from opl.errors import ConfigError
 
 CENTRE = np.array([1.5, -2.0, 0.25, 3.0])

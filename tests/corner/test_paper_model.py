@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from opl.corner import (
+from opl.studies.corner2d import (
     PAPER_CONSISTENT_A,
     PAPER_HEIGHTS_MM,
     PAPER_PRINTED_A,
@@ -19,10 +19,10 @@ from opl.corner import (
     solve_paper_corner,
     tilted_rate,
 )
-from opl.deposition import deposition_rate
+from opl.gun.deposition import deposition_rate
 from opl.errors import ConfigError
-from opl.gun import ParabolicGun
-from opl.spacing import seed_best_speed, seed_spacing
+from opl.gun.models import ParabolicGun
+from opl.gun.spacing import seed_best_speed, seed_spacing
 
 CASE = PaperCornerCase()
 GUN = CASE.gun  # R = 50 mm at H0 = 200 mm
@@ -69,7 +69,7 @@ def test_semi_axes_are_the_law_of_sines_and_the_papers_figures():
 
 def test_cone_model_is_the_3d_law_with_cos_alpha_for_cos_eta_over_cos_theta():
     """For a cone (R_j = R H_j/H0, A_j = A (H0/H_j)^4) the paper's f times cos(eta)/(cos(theta) cos(alpha))
-    is exactly opl.deposition's law on the tilted plane: this checks r_s and H_s."""
+    is exactly opl.gun.deposition's law on the tilted plane: this checks r_s and H_s."""
     cone = PaperCornerCase(standoff_model="cone")
     gun = ParabolicGun(cone.A_mm_s_per_mm2, cone.reference_standoff_mm, 2 * math.atan(0.25))
     rng = np.random.default_rng(2)

@@ -124,7 +124,7 @@ def test_bad_trajectory_csv(tmp_path, capsys, out_dir, small_scene, good_csv, ki
 def test_interrupted_write_leaves_no_partial_file(tmp_path, monkeypatch):
     """A crash while writing an output (simulated in the middle of the CSV rows) keeps the old file and
     leaves no temporary behind."""
-    from opl import outputs
+    from opl.run import outputs
 
     target = tmp_path / "coating.csv"
     target.write_text("old\n")

@@ -4,8 +4,8 @@ import os
 
 import pytest
 
-from opl import outputs
-from opl.atomic import atomic_open
+from opl.run import outputs
+from opl.io.atomic import atomic_open
 from opl.errors import ConfigError
 
 
@@ -50,7 +50,7 @@ def test_a_run_failing_after_its_early_files_leaves_the_old_outputs(small_scene,
     (out / "trajectory.csv").write_text("the earlier run's\n")
     marker = tmp_path / "started.txt"
     done = run_patched(small_scene, out, (
-        "import opl.outputs as o\n"
+        "import opl.run.outputs as o\n"
         "from opl.errors import GeometryError\n"
         "from opl.robot import execution\n"
         "real = o._write_early\n"

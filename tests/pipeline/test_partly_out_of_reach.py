@@ -27,8 +27,8 @@ def test_partly_out_of_reach(tmp_path):
     assert "/world/unreachable" in paths
 
     # the film: samples facing the lost strokes' aim points are thin, those of the kept stroke are not
-    from opl.pipeline import run_scene  # noqa: F401  (the same plan the CLI made)
-    from opl.planner import plan
+    from opl.run.pipeline import run_scene  # noqa: F401  (the same plan the CLI made)
+    from opl.planning.planner import plan
     from opl.scene import load_scene
 
     planned = plan(load_scene(scene))

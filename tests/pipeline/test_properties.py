@@ -7,8 +7,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from opl.errors import OplError
-from opl.pipeline import run_scene
-from opl.planner import plan
+from opl.run.pipeline import run_scene
+from opl.planning.planner import plan
 from opl.scene import load_scene
 
 from .conftest import write_small_scene

@@ -95,7 +95,8 @@ def test_play_reproduces_the_run(small_scene, small_run, tmp_path):
 def test_sequencing_by_robot_time(tmp_path):
     """sequencing_cost = "time": the order is solved on ruckig transition times, and its cost is the sum
     of the matrix entries along the chosen tour."""
-    from opl.pipeline import robot_for, run_scene, time_cost_matrix
+    from opl.robot.model import robot_for
+    from opl.run.pipeline import run_scene, time_cost_matrix
     from opl.scene import load_scene
 
     from .conftest import write_small_scene
@@ -194,7 +195,7 @@ def test_a_run_that_fails_after_its_helper_started_the_recording_leaves_no_file(
     out.mkdir()
     (out / "recording.rrd").write_text("the earlier run's\n")
     done = run_patched(small_scene, out, (
-        "import opl.outputs as o\n"
+        "import opl.run.outputs as o\n"
         "from opl.errors import GeometryError\n"
         "def boom(*a): raise GeometryError('coating.csv: simulated failure')\n"
         "o.write_coating_csv = boom"))

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from opl.deposition import deposition_rate
-from opl.part import part_from_mesh
+from opl.gun.deposition import deposition_rate
+from opl.geometry.part import part_from_mesh
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[2]
 SCENES = ROOT / "scenes"

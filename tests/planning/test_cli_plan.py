@@ -8,7 +8,7 @@ import pytest
 
 from opl.cli import main
 from opl.commands.plan import CSV_COLUMNS, read_toolpath_csv, toolpath_rows
-from opl.planner import plan
+from opl.planning.planner import plan
 from opl.scene import load_scene
 
 from .helpers import SCENES

@@ -1,4 +1,4 @@
-"""Sharp external edges (opl.edges) and the planner's edge strokes, against geometry known by construction."""
+"""Sharp external edges (opl.planning.edges) and the planner's edge strokes, against geometry known by construction."""
 
 import math
 from functools import lru_cache
@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import trimesh
 
-import opl.edges as edges_module
-from opl.edges import _section_layout, edge_stroke_set, faces_near_edges, sharp_edges
-from opl.planner import plan
-from opl.raster import stroke_clear, surface_tree
+import opl.planning.edges as edges_module
+from opl.planning.edges import _section_layout, edge_stroke_set, faces_near_edges, sharp_edges
+from opl.planning.planner import plan
+from opl.planning.raster import stroke_clear, surface_tree
 from opl.scene import load_scene
 
 from .helpers import SCENES, box_mesh, panel_mesh, part_of
@@ -171,7 +171,7 @@ def test_edge_strokes_are_deterministic():
 def test_a_helper_shares_out_the_swarm_and_changes_nothing():
     """The section layout's particle swarm with each generation split between two processes gives the
     layout of one process, bit for bit."""
-    from opl.gun import GUN_PRESETS
+    from opl.gun.models import GUN_PRESETS
     from opl.workers import Helper
 
     gun = GUN_PRESETS["gasparetto2010"]
@@ -208,7 +208,7 @@ def test_corner_scene_uses_edge_strokes_within_reach_and_on_target():
     assert math.degrees(pl.edges[0].edge.dihedral_rad) == pytest.approx(90.0, abs=1e-6)
     assert pl.edges[0].edge.length_mm == pytest.approx(400.0)
     assert any(s.kind == "edge" for r in pl.rasters for s in r.best.strokes)
-    from opl.pipeline import robot_for
+    from opl.robot.model import robot_for
     from opl.robot.kinematics import solve_toolpath
 
     assert not solve_toolpath(robot_for(pl.scene), pl.toolpath).unreachable_strokes

@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 import trimesh
 
-from opl.gun import GUN_PRESETS
-from opl.planner import Clearance, plan
-from opl.raster import (LatticeFit, RasterOptions, concave_edges, corner_stroke, fit_speeds, plan_patch,
+from opl.gun.models import GUN_PRESETS
+from opl.planning.planner import Clearance, plan
+from opl.planning.raster import (LatticeFit, RasterOptions, concave_edges, corner_stroke, fit_speeds, plan_patch,
                         stroke_influence, surface_tree)
 from opl.scene import load_scene, parse_scene
-from opl.segmentation import make_patch, segment
-from opl.spacing import optimise_spacing
+from opl.planning.segmentation import make_patch, segment
+from opl.gun.spacing import optimise_spacing
 
 from .helpers import SCENES, film_mm, panel_mesh, part_of
 
@@ -238,7 +238,7 @@ def test_gun_off_moves_detour_round_the_part():
 
 def test_smooth_segmentation_cuts_at_creases_only():
     seat = load_scene(SCENES / "seat.toml")
-    from opl.part import load_part
+    from opl.geometry.part import load_part
 
     assert len(segment(load_part(seat), "smooth", 1)) == 1  # the rolled cushion top is one sheet
     chair = load_scene(SCENES / "chair.toml")
@@ -261,7 +261,7 @@ def test_smooth_segmentation_cuts_at_creases_only():
 
 
 def test_a_tilt_keeps_the_aim_the_standoff_and_a_right_handed_frame():
-    from opl.raster import tilted
+    from opl.planning.raster import tilted
 
     part = part_of(panel_mesh(400.0, 300.0))
     pl = plan(panel_scene(speed_fit=False), part)
@@ -289,7 +289,7 @@ def test_min_nozzle_z_cuts_strokes_below_it():
 
 
 def test_select_prefers_the_preferred_plans_within_the_time_slack_only():
-    from opl.path_score import select
+    from opl.planning.score import select
 
     g = np.array([0.9, 0.1, 0.5])
     t = np.array([10.0, 10.4, 20.0])
@@ -304,7 +304,7 @@ def test_the_tilt_search_tries_the_chosen_number_of_lines_on_each_side():
     and the single stroke only; 1: the outermost lines too; 2: the next ones in; 3: every line once."""
     from types import SimpleNamespace
 
-    from opl.planner import tilt_search_strokes
+    from opl.planning.planner import tilt_search_strokes
 
     strokes = [SimpleNamespace(patch=0, line=k, kind="raster") for k in range(5)]
     strokes += [SimpleNamespace(patch=0, line=5, kind="corner"), SimpleNamespace(patch=1, line=0, kind="raster")]

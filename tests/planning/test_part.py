@@ -8,7 +8,7 @@ import pytest
 import trimesh
 
 from opl.errors import ConfigError, GeometryError
-from opl.part import RawMesh, build_part, load_part, read_mesh
+from opl.geometry.part import RawMesh, build_part, load_part, read_mesh
 from opl.scene import PaintSpec, PartSpec, load_scene
 
 from .helpers import SCENES, box_mesh

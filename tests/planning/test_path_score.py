@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from opl.path_score import PlanFigures, cycle_time_s, g_scores, move_time_s, plan_figures, select
+from opl.planning.score import PlanFigures, cycle_time_s, g_scores, move_time_s, plan_figures, select
 
 
 def test_paper_g_ranking_on_two_hand_made_plans():

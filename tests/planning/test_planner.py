@@ -8,7 +8,7 @@ import pytest
 import trimesh
 
 from opl.errors import ConfigError
-from opl.planner import plan
+from opl.planning.planner import plan
 from opl.scene import load_scene
 
 from .helpers import SCENES, box_mesh, film_mm, panel_mesh, part_of
@@ -141,7 +141,7 @@ def test_shipped_scenes(name, patches):  # speed is the planning bench's busines
     assert {"approach", "stroke", "retreat"} <= kinds
     # every stroke within the robot's reach: nozzle <= 1.35 m from J2 (the chair's backrest top, on its
     # stand 1.04 m out, is the farthest at 1.32 m), and the IK reaches it
-    from opl.pipeline import robot_for
+    from opl.robot.model import robot_for
     from opl.robot.kinematics import solve_toolpath
 
     j2 = np.array([150.0, 0.0, 486.5])

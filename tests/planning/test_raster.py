@@ -1,5 +1,5 @@
 """Strokes within a patch: layout rules, surface mapping, gun frames, and the film they lay (checked with
-the 3D deposition law of opl.deposition, independent of the raster code)."""
+the 3D deposition law of opl.gun.deposition, independent of the raster code)."""
 
 import math
 from dataclasses import replace
@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from opl.gun import GUN_PRESETS
-from opl.raster import RasterOptions, effective_half_width_mm, plan_patch
-from opl.segmentation import make_patch, segment
-from opl.spacing import optimise_spacing
+from opl.gun.models import GUN_PRESETS
+from opl.planning.raster import RasterOptions, effective_half_width_mm, plan_patch
+from opl.planning.segmentation import make_patch, segment
+from opl.gun.spacing import optimise_spacing
 
 from .helpers import box_mesh, cylinder_mesh, film_mm, panel_mesh, part_of
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from opl.errors import ConfigError
-from opl.gun import GUN_PRESETS, EllipticalBetaGun, ParabolicGun
+from opl.gun.models import GUN_PRESETS, EllipticalBetaGun, ParabolicGun
 from opl.scene import gun_at_standoff, load_scene, parse_scene
 
 from .helpers import SCENES

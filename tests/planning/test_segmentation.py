@@ -10,9 +10,9 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from opl.errors import ConfigError
-from opl.part import load_part
+from opl.geometry.part import load_part
 from opl.scene import load_scene
-from opl.segmentation import METHODS, SegmentationParams, choose_patch_count, flatness, segment
+from opl.planning.segmentation import METHODS, SegmentationParams, choose_patch_count, flatness, segment
 
 from .helpers import SCENES, box_mesh, panel_mesh, part_of
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from opl.recording import BoxShape, CylinderShape, LinkTrack, RecordingData
+from opl.review.recording import BoxShape, CylinderShape, LinkTrack, RecordingData
 
 
 def panel(nx: int = 30, ny: int = 20, size=(600.0, 400.0)):

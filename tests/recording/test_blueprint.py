@@ -13,7 +13,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 from opl.errors import ConfigError, GeometryError
-from opl.recording import default_eye, film_statistics, film_weights, vertex_areas, write_recording
+from opl.review.recording import default_eye, film_statistics, film_weights, vertex_areas, write_recording
 
 from .conftest import make_data
 from .readback import column, read_chunks

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from opl.errors import ConfigError
-from opl.plots import FilmColors, film_rgba, plot_part_film, plot_thickness_histogram, within_fraction
+from opl.review.plots import FilmColors, film_rgba, plot_part_film, plot_thickness_histogram, within_fraction
 
 from .conftest import panel
 
@@ -21,7 +21,7 @@ def test_film_colours_blue_green_red():
 
 def test_film_colours_at_the_ramp_ends():
     """Each ramp's end colours, on both sides of the band's edges (lower edge inside, upper edge inside)."""
-    from opl.plots import _OK_0, _OK_1, _THICK_0, _THICK_1, _THIN_0, _THIN_1
+    from opl.review.plots import _OK_0, _OK_1, _THICK_0, _THICK_1, _THIN_0, _THIN_1
 
     below, above = np.nextafter(0.9, 0.0), np.nextafter(1.1, 2.0)
     got = film_rgba(np.array([0.0, below, 0.9, 1.1, above, 2.0, 7.0]), 1.0, 0.1)[:, :3].astype(float)
@@ -83,7 +83,7 @@ def test_part_film_views(tmp_path):
     with pytest.raises(ConfigError, match="face_thickness_mm"):
         plot_part_film(v, f, th[:3], 0.05, 0.1, tmp_path / "bad.png")
     assert sorted(os.listdir(tmp_path)) == ["named.png", "one.png", "pair.png"]
-    from opl.plots import film_views
+    from opl.review.plots import film_views
 
     labels = [p[0] for p in film_views(v, f, th, 0.05, 0.1, [("seen from the robot", 30, 150), (20, 45)]).panels]
     assert labels == ["seen from the robot", "elev 20°, azim 45°"]

@@ -3,10 +3,10 @@ import os
 import numpy as np
 import pytest
 
-import opl.recording as recording
+import opl.review.recording as recording
 from opl.errors import ConfigError, GeometryError
-from opl.plots import film_rgba
-from opl.recording import (
+from opl.review.plots import film_rgba
+from opl.review.recording import (
     BoxShape,
     CylinderShape,
     LinkTrack,

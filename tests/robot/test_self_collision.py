@@ -67,7 +67,7 @@ def test_branch_choice_prefers_a_self_clear_branch():
 
 @pytest.mark.parametrize("angle_deg", [15.0, -30.0])
 def test_pitched_stroke_keeps_aim_standoff_and_frame(angle_deg):
-    from opl.raster import Stroke, pitched
+    from opl.planning.raster import Stroke, pitched
 
     n = 5
     # long axis x = world y, travel y = world z (up a wall), spray z = world x

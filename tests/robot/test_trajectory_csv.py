@@ -8,7 +8,7 @@ import pytest
 from opl.errors import ConfigError
 from opl.robot.execution import execute
 from opl.robot.model import irb52
-from opl.robot.trajectory_csv import HEADER, read_trajectory_csv, write_execution_csv, write_trajectory_csv
+from opl.io.trajectory_csv import HEADER, read_trajectory_csv, write_execution_csv, write_trajectory_csv
 
 WANT_HEADER = "time_s,q1_rad,q2_rad,q3_rad,q4_rad,q5_rad,q6_rad,x_mm,y_mm,z_mm,qx,qy,qz,qw,gun_on,patch"
 
