@@ -16,9 +16,8 @@ import time
 STARTED_S = time.perf_counter()
 
 # One BLAS thread unless the user says otherwise: OPL's matrices are small (the speed fit's least squares,
-# 3000 x 40 products), where OpenBLAS's threads cost more than they give (measured on the chair plan:
-# 8.1 s of CPU with threads, 5.1 s without, for the same wall time), and the other core is better spent
-# elsewhere. Set before numpy is imported.
+# 3000 x 40 products), where OpenBLAS's threads cost more CPU than they give back in wall time, and the
+# other core is better spent elsewhere. Set before numpy is imported.
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
@@ -26,9 +25,8 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 def _keep_freed_memory() -> None:
     """Have glibc's malloc keep freed memory for reuse instead of giving it back to the system at once.
     By default every block over 128 kB (rising as it learns) is mmap'ed and unmapped again, so numpy's
-    large temporaries fault in fresh pages on every call: measured on the chair run, 2.0 s of system
-    time, against 0.9 s with blocks up to 32 MiB (glibc's ceiling) taken from the heap and up to 1 GiB of
-    free heap kept. Peak memory is unchanged. Skipped where the user sets MALLOC_* tunables, or off glibc."""
+    large temporaries fault in fresh pages on every call (system time); blocks up to 32 MiB (glibc's
+    ceiling) now come from the heap and up to 1 GiB of free heap is kept. Peak memory is unchanged. Skipped where the user sets MALLOC_* tunables, or off glibc."""
     if any(k.startswith("MALLOC_") for k in os.environ) or not sys.platform.startswith("linux"):
         return
     try:

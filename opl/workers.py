@@ -37,7 +37,7 @@ from opl import trace
 from opl.trace import span
 
 #: Arrays of at least this many bytes travel between the processes as files in shared memory
-#: (/dev/shm), not through the pipe: 80 MB of film frames take 0.03 s that way against 0.25 s.
+#: (/dev/shm), not through the pipe, which copies them through the kernel several times.
 BIG_ARRAY_BYTES = 1 << 20
 
 #: Name start of a helper's folder for big arrays, followed by the owning process id.
@@ -149,8 +149,27 @@ def _drop(key: str, fn: Callable | None) -> None:
         fn(value)
 
 
-def _serve(folder: str) -> None:
+def _serve(folder: str, parent_pid: int) -> None:
     _FOLDER[:] = [folder]
+    _die_with(parent_pid)
+
+
+def _die_with(parent_pid: int) -> None:
+    """In the helper: have the kernel kill it when its parent dies (Linux's PR_SET_PDEATHSIG), so that an
+    `opl run` killed from outside (a batch system's SIGKILL) leaves no orphan holding its memory. The
+    pool's pipes cannot tell it: a forked child holds their parent's ends too."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+        import signal
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, int(signal.SIGKILL), 0, 0, 0)
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent_pid:  # the parent died before the request took effect
+        os._exit(1)
 
 
 def _store_call(key: str, fn: Callable, packed: bytes) -> None:
@@ -258,7 +277,7 @@ class Helper:
         folder = tempfile.mkdtemp(prefix=f"{FOLDER_PREFIX}{os.getpid()}-", dir=root)
         pool = ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("fork"))
         helper = cls(pool, folder)
-        helper._pool.submit(_serve, folder)  # forks now, before this process goes on
+        helper._pool.submit(_serve, folder, os.getpid())  # forks now, before this process goes on
         return helper
 
     def warm(self, modules: Sequence[str], now: bool = False) -> None:

@@ -223,3 +223,35 @@ def test_big_arrays_go_through_the_pipe_when_shared_memory_is_full(tmp_path, mon
     monkeypatch.undo()
     data, files = workers._pack(big, str(tmp_path / "gone"))
     assert files == [] and np.array_equal(workers._unpack(data), big)
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="reads process states from /proc (Linux)")
+def test_the_helper_dies_with_its_parent(tmp_path):
+    """A parent killed outright (SIGKILL, as a batch system's timeout sends) takes its helper with it."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = ("import os, sys, time\n"
+              "from opl.workers import Helper\n"
+              "h = Helper._fork()\n"
+              "print(h.submit(os.getpid).result(), flush=True)\n"
+              "time.sleep(60)\n")
+    parent = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    child = int(parent.stdout.readline())
+    assert child != parent.pid and os.path.exists(f"/proc/{child}")
+    os.kill(parent.pid, signal.SIGKILL)
+    parent.wait(timeout=10)
+
+    def gone():
+        try:
+            with open(f"/proc/{child}/stat") as fh:
+                return fh.read().split(") ")[1].split()[0] == "Z"  # a zombie is dead, waiting for its reaper
+        except FileNotFoundError:
+            return True
+
+    deadline = time.monotonic() + 10
+    while not gone() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert gone(), f"helper {child} outlived its killed parent"

@@ -40,14 +40,10 @@ from scipy.spatial.transform import Rotation  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from opl.coating.engine import (  # noqa: E402
-    BulletOccluder,
-    EmbreeOccluder,
-    SprayRecord,
-    TrimeshOccluder,
-    simulate_coating,
-    spray_quadrature,
-)
+from opl.coating.engine import simulate_coating  # noqa: E402
+from opl.coating.occluders import BulletOccluder, EmbreeOccluder, TrimeshOccluder  # noqa: E402
+from opl.coating.quadrature import spray_quadrature  # noqa: E402
+from opl.coating.record import SprayRecord  # noqa: E402
 from opl.gun.deposition import deposition_rate, gun_frame  # noqa: E402
 from opl.gun.models import GUN_PRESETS  # noqa: E402
 from opl.geometry.curvature import PAPER_CUSHION_PARAMS, rational_surface  # noqa: E402

@@ -17,7 +17,8 @@ import trimesh
 
 from opl.robot.collision import check_collisions
 from opl.robot.execution import DEFAULT_PHYSICS_RATE_HZ, execute
-from opl.robot.kinematics import forward_kinematics, inverse_kinematics, solve_toolpath
+from opl.robot.joint_path import solve_toolpath
+from opl.robot.kinematics import forward_kinematics, inverse_kinematics
 from opl.robot.model import irb52
 from opl.robot.synthetic import lifted_toolpath, raster_toolpath, straight_stroke
 from opl.robot.timing import time_joint_path

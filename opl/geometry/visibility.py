@@ -1,4 +1,4 @@
-"""Exact visibility certificates for the film engine's occlusion (`opl.coating.engine`): which (apex ball, leaf
+"""Exact visibility certificates for the film engine's occlusion (`opl.coating.occlusion`): which (apex ball, leaf
 of samples) pairs are certainly visible or certainly hidden without casting a ray. Units: mm.
 
 The occluder mesh is cut into *terrain pieces*: connected sets of faces that are the graph of a continuous

@@ -54,7 +54,7 @@ def deposition_rate(
     pts = np.asarray(points_mm, dtype=float)
     nrm = np.asarray(normals, dtype=float)
     # ray from apex to each point and the normals, in each gun frame: (m, n, 3) local coordinates
-    # (batched matmul: ~9x faster than the equivalent einsum, which does not reach BLAS here)
+    # (batched matmul: the equivalent einsum does not reach BLAS here)
     local = np.matmul(pts[None, :, :] - apex[:, None, :], frame)
     n_local = np.matmul(nrm, frame)
     rate = rate_in_gun_frame(gun, local[..., 0], local[..., 1], local[..., 2],

@@ -24,7 +24,7 @@ from opl.io.atomic import atomic_open
 from opl.errors import ConfigError
 from opl.robot.kinematics import forward_kinematics
 from opl.robot.model import RobotModel
-from opl.robot.timing import JointTrajectory
+from opl.robot.trajectory import JointTrajectory
 
 JOINT_COLUMNS = ("q1_rad", "q2_rad", "q3_rad", "q4_rad", "q5_rad", "q6_rad")
 POSITION_COLUMNS = ("x_mm", "y_mm", "z_mm")

@@ -38,7 +38,7 @@ from scipy.spatial import cKDTree
 from opl.studies.corner3d import DIHEDRAL_RANGE_DEG, CornerStroke, ExternalCorner, edge_strokes, section_frame
 from opl.gun.models import GunModel
 from opl.geometry.part import Part
-from opl.planning.raster import Stroke
+from opl.planning.strokes import Stroke
 
 #: Sharp mesh edges chain when their directions are within STRAIGHT_RAD and their normals within NORMAL_RAD.
 STRAIGHT_RAD = math.radians(5.0)

@@ -9,7 +9,7 @@
    left to what the periodic raster does not see (edges, curvature, borders, the robot);
 4. rasters: per patch, every candidate raster scored and the best one chosen (opl.planning.raster; with the
    speed fit on, candidates that tie on coverage and time are ranked by their predicted film);
-5. corners (`corner_strokes`): a stroke along each concave corner, on its bisector (opl.planning.raster);
+5. corners (`corner_strokes`): a stroke along each concave corner, on its bisector (opl.planning.corners);
    edges (`edge_strokes`): at each sharp external edge between painted faces, opl.studies.corner3d's
    variable-tilt strokes, the adjacent patches' raster strokes cut out of its band (opl.planning.edges,
    `_with_edge_strokes`); the speed fit below refits their speeds too, since the corner model's speeds
@@ -51,9 +51,13 @@ from opl.planning.edges import (MIN_FACE_SPACINGS, ON_SURFACE_SPACINGS, SharpEdg
                     keep_out, on_surface, parallel_line_mm, sharp_edges, zigzag)
 from opl.errors import ConfigError, OplError, PlanningError
 from opl.geometry.part import Part, load_part
-from opl.planning.raster import (TILTS_RAD, Candidate, PatchRaster, RasterOptions, Stroke, connections, corner_stroke,
-                     film_figures, fit_speeds, pitched, plan_patch, stroke_clear, stroke_influence, surface_tree,
-                     tilted)
+from opl.planning.corners import corner_stroke
+from opl.planning.film_model import film_figures, fit_speeds, stroke_influence
+from opl.planning.patch_geometry import surface_tree
+from opl.planning.patterns import connections
+from opl.planning.raster import plan_patch
+from opl.planning.strokes import Candidate, PatchRaster, RasterOptions, Stroke, pitched, tilted
+from opl.planning.surface_map import TILTS_RAD, stroke_clear
 from opl.geometry.rays import first_hits
 from opl.scene import Scene
 from opl.planning.segmentation import Patch, PatchCountChoice, SegmentationParams, choose_patch_count, segment
@@ -259,7 +263,7 @@ def _oriented(c: Candidate, reverse: bool) -> tuple[list[Stroke], list[np.ndarra
 class Clearance:
     """Where gun-off moves may go: at least `distance_mm` from the part's surface (points in `tree`, a
     cKDTree of (m, 3) mm points sampled on it, with their outward unit normals) and not below `min_z_mm`
-    (`opl.planning.raster.surface_tree` gives the three)."""
+    (`opl.planning.patch_geometry.surface_tree` gives the three)."""
 
     tree: cKDTree
     points_mm: np.ndarray
@@ -381,14 +385,14 @@ class SpeedFit:
 
 def robot_reach(scene: Scene):
     """A reach test for strokes from the scene's robot: a callable(stroke) -> bool, true when the
-    robot's IK (opl.robot.kinematics.solve_toolpath) reaches the whole stroke on one branch within the
+    robot's IK (opl.robot.joint_path.solve_toolpath) reaches the whole stroke on one branch within the
     joint limits with the arm clear of itself (opl.robot.collision.SelfClearance); None when the scene
     names no robot."""
     if scene.robot.urdf is None:
         return None
     from opl.errors import KinematicsError
     from opl.robot.collision import shared_self_clearance
-    from opl.robot.kinematics import solve_toolpath
+    from opl.robot.joint_path import solve_toolpath
     from opl.robot.model import robot_for
 
     robot = robot_for(scene)
@@ -465,8 +469,8 @@ def _reachable_rasters(rasters: tuple[PatchRaster, ...], reach, part: Part, tree
 
 def _with_corner_strokes(rasters: tuple[PatchRaster, ...], part: Part, tree, scene: Scene, v_mm_s: float
                          ) -> tuple[PatchRaster, ...]:
-    """The chosen rasters with a stroke along each concave corner (opl.planning.raster.corner_stroke) added to
-    the patch it bounds, at the start or the end of its strokes (whichever is nearer), flown toward the
+    """The chosen rasters with a stroke along each concave corner (opl.planning.corners.corner_stroke) added
+    to the patch it bounds, at the start or the end of its strokes (whichever is nearer), flown toward the
     neighbouring stroke's end. A corner two patches share gets one stroke (the larger patch's)."""
     p = scene.planning
     by_area = sorted(range(len(rasters)), key=lambda i: -rasters[i].patch.area_mm2)
@@ -680,8 +684,8 @@ def _tilt_score(col: np.ndarray | None, infl: np.ndarray, j: int, area: np.ndarr
 def _fit_stroke_speeds(part: Part, rasters: tuple[PatchRaster, ...], scene: Scene, tree=None, reach=None,
                        helper: Helper | None = None, refs: tuple = ()) -> tuple[tuple[PatchRaster, ...], SpeedFit]:
     """The chosen rasters with each stroke's speed fitted to the film target over every painted face
-    (opl.planning.raster.fit_speeds, strokes that do more harm than good dropped). Before that, the strokes that
-    paint a strip on their own (the one stroke of a patch, corner strokes) and each raster's outermost
+    (opl.planning.film_model.fit_speeds, strokes that do more harm than good dropped). Before that, the strokes
+    that paint a strip on their own (the one stroke of a patch, corner strokes) and each raster's outermost
     lines (the planning's tilt_search_lines on each side) try the tilts of TILTS_RAD about their travel
     axis, one stroke after the other, each keeping the tilt (clear of the part,
     reachable where `reach` is given) with the best predicted film after a quick speed fit (gain over

@@ -89,7 +89,7 @@ FILM_COLOR_STEPS = 4096
 
 class FilmColors:
     """`film_rgba` packed as rerun's uint32 0xRRGGBBAA, by table look-up: for the many film frames of a
-    recording (about 5x faster than computing each colour)."""
+    recording (faster than computing each colour; the colours are within one table step)."""
 
     def __init__(self, target_mm: float, tolerance: float, steps: int = FILM_COLOR_STEPS) -> None:
         _check_target(target_mm, tolerance)

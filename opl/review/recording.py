@@ -114,7 +114,7 @@ def film_statistics(thickness_mm: np.ndarray, weights: np.ndarray, target_mm: fl
         raise GeometryError("film statistics: the part has zero area")
     mean = th @ w / total
     # frame by frame: on the whole (F, n) block the temporaries (and the bool matrix made float for the
-    # product) cost 0.2 s on the chair's 61 x 100k faces
+    # product) cost more than the loop
     within = np.array([np.dot(np.abs(row / target_mm - 1.0) <= tolerance, w) for row in th]) / total
     return mean, within
 
@@ -177,7 +177,7 @@ def log_film(rec: rr.RecordingStream, data: RecordingData, max_film_frames: int 
     film_colors = FilmColors(data.target_mm, data.tolerance)
     for row, i in enumerate(idx):
         film_colors(data.film_thickness_mm[i], out=colors[row])
-    # the batch itself, not Mesh3D.columns, which first cuts it into one-colour rows (0.1-0.3 s on the chair)
+    # the batch itself, not Mesh3D.columns, which first cuts it into one-colour rows (slow for many frames)
     column = rr.components.ColorBatch(colors.reshape(-1)).described(rr.Mesh3D.descriptor_vertex_colors())
     rec.send_columns("world/part", indexes=[_time(data.film_times_s[idx])],
                      columns=[column.partition(np.full(len(idx), n))])

@@ -2,9 +2,9 @@
 
 `rasterize` fills the pixels whose centres lie inside a triangle (inclusive edges, so a closed mesh leaves
 no cracks) with the triangle's colour, keeping at each pixel the triangle nearest the viewer. Numpy
-only, in chunks of triangles so that the (triangle, pixel) candidates stay bounded; about 0.15 s for an
-82 k-triangle sphere on a 640 x 640 image. It replaces a painter's-algorithm PolyCollection, which sorted whole
-triangles (wrong where long triangles overlap) and cost about 1 s per view on the chair.
+only, in chunks of triangles so that the (triangle, pixel) candidates stay bounded. It replaces a
+painter's-algorithm PolyCollection, which sorted whole triangles (wrong where long triangles overlap) and
+was several times slower.
 """
 
 from __future__ import annotations

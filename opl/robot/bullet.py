@@ -10,7 +10,7 @@ import numpy as np
 import pybullet as pb
 
 from opl.errors import GeometryError
-from opl.robot.model import JOINT_NAMES, TCP_LINK, RobotModel
+from opl.robot.model import pose_matrix, JOINT_NAMES, TCP_LINK, RobotModel
 
 MM = 1e-3  # metres per millimetre
 
@@ -97,10 +97,7 @@ class BulletWorld:
         """(4, 4) world pose (mm) of a link frame (URDF frame, not its centre of mass)."""
         idx = self.link_index[link] if isinstance(link, str) else link
         state = pb.getLinkState(self.robot_id, idx, computeForwardKinematics=1, physicsClientId=self.client)
-        t = np.eye(4)
-        t[:3, :3] = np.array(pb.getMatrixFromQuaternion(state[5])).reshape(3, 3)
-        t[:3, 3] = np.asarray(state[4]) / MM
-        return t
+        return pose_matrix(np.array(pb.getMatrixFromQuaternion(state[5])).reshape(3, 3), np.asarray(state[4]) / MM)
 
     def tcp_pose(self) -> np.ndarray:
         return self.link_pose(self.tcp_index)

@@ -8,7 +8,7 @@ Self-collision (`self_collision`, on by default in `check_collisions`): every pa
 geometry that are not rigidly attached or joined by a joint, and that are clear of each other by more
 than the margin at the zero configuration (pairs the primitive geometry overlaps there by construction are
 left out, like an allowed-collision matrix; `self_pairs`), is checked at every checked sample; a contact
-is reported with obstacle "self:<other link>". The gun-off move planner (opl.robot.timing) avoids the
+is reported with obstacle "self:<other link>". The gun-off move planner (opl.robot.gun_off) avoids the
 part and the floor only; self contacts are reported, not re-planned.
 """
 

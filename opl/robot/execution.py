@@ -24,7 +24,7 @@ from scipy.spatial.transform import Rotation
 from opl.errors import ConfigError
 from opl.robot.bullet import MM, BulletWorld
 from opl.robot.model import RobotModel
-from opl.robot.timing import JointTrajectory, canonical_quaternions
+from opl.robot.trajectory import JointTrajectory, canonical_quaternions
 
 DEFAULT_PHYSICS_RATE_HZ = 250.0
 # POSITION_CONTROL gains (PyBullet's normalised position and velocity gains).

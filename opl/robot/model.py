@@ -49,7 +49,8 @@ def _rot_y(angle_rad: float) -> np.ndarray:
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
-def _transform(rotation: np.ndarray, translation_mm) -> np.ndarray:
+def pose_matrix(rotation: np.ndarray, translation_mm) -> np.ndarray:
+    """(4, 4) homogeneous pose from a (3, 3) rotation and a translation (mm)."""
     t = np.eye(4)
     t[:3, :3] = rotation
     t[:3, 3] = translation_mm
@@ -58,14 +59,14 @@ def _transform(rotation: np.ndarray, translation_mm) -> np.ndarray:
 
 # OPW's flange frame has z out of the flange; URDF link_6 has x out of the flange:
 # T_base_link6 = T_base_opwflange @ OPW_FLANGE_TO_LINK6 (checked against PyBullet in the tests).
-OPW_FLANGE_TO_LINK6 = _transform(_rot_y(-math.pi / 2), (0.0, 0.0, 0.0))
+OPW_FLANGE_TO_LINK6 = pose_matrix(_rot_y(-math.pi / 2), (0.0, 0.0, 0.0))
 
 # Spray gun (URDF joints gun_mount, gun_head_joint, tcp_joint): a 200 mm straight body along the
 # flange axis, then a 60 mm head tilted 45 deg towards flange +z; the tcp is at the head's tip.
 GUN_BODY_LENGTH_MM = 200.0
 GUN_HEAD_LENGTH_MM = 60.0
 GUN_HEAD_TILT_RAD = math.pi / 4
-FLANGE_TO_TCP = _transform(_rot_y(GUN_HEAD_TILT_RAD), (0.0, 0.0, 0.0))
+FLANGE_TO_TCP = pose_matrix(_rot_y(GUN_HEAD_TILT_RAD), (0.0, 0.0, 0.0))
 FLANGE_TO_TCP[:3, 3] = np.array([GUN_BODY_LENGTH_MM, 0.0, 0.0]) + _rot_y(GUN_HEAD_TILT_RAD) @ [
     0.0, 0.0, GUN_HEAD_LENGTH_MM]
 

@@ -78,18 +78,13 @@ def vertex_film(samples, face_film: np.ndarray) -> np.ndarray:
 
 def run_recording_data(result):
     """The `RecordingData` of an `opl run` (planned strokes by patch, unreachable strokes in red) or of an
-    `opl play` (a ReplayResult: no patches, no planned strokes)."""
+    `opl play` (a replayed RunResult: no patches, no planned strokes)."""
     return _run_recording(result.scene, result.robot, result.execution, result.samples, result.film_frames,
                           _recording_lines(result))
 
 
-def _part(result):
-    """The part of a RunResult or a ReplayResult."""
-    return result.plan.part if hasattr(result, "plan") else result.part
-
-
 def _recording_lines(result) -> dict:
-    return plan_lines(result.plan, result.joint_path) if hasattr(result, "plan") else replay_lines(result.part)
+    return replay_lines(result.part) if result.replayed else plan_lines(result.plan, result.joint_path)
 
 
 def replay_lines(part) -> dict:
@@ -417,7 +412,7 @@ def write_outputs(result, out_dir: Path, *, recording: bool = True, plots: bool 
                   helper: Helper | None = None, files: OutputFiles | None = None,
                   report_of=build_report) -> tuple[dict[str, Path], dict]:
     """Write every output of a run into out_dir; returns ({name: path}, the report). result: a RunResult
-    (`opl run`: every output) or a ReplayResult (`opl play`: no trajectory.csv, the program is the input),
+    (`opl run`: every output) or a replayed one (`opl play`: no trajectory.csv, the program is the input),
     report_of: its report.json builder (result -> dict). Every file goes to a
     temporary name first and all are renamed into place at the end (`OutputFiles`), so a failure leaves
     none. helper: an `opl.workers.Helper`; where it runs a process, that process draws the plots and
@@ -429,7 +424,7 @@ def write_outputs(result, out_dir: Path, *, recording: bool = True, plots: bool 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     robot = result.robot
-    program = hasattr(result, "plan")  # a run writes the program it made; a replay was given it
+    program = not result.replayed  # a run writes the program it made; a replay was given it
     parallel = helper is not None and helper.parallel
     started = files is not None  # the CSVs are under way since their stages
     files = files if started else OutputFiles(out_dir, helper if parallel else Helper(), robot)
@@ -442,7 +437,7 @@ def write_outputs(result, out_dir: Path, *, recording: bool = True, plots: bool 
                 files.add("recording.rrd", tmp, helper.submit(_write_recording_at, run_recording_data(result), tmp))
             if plots:  # the film plots need the final film only, not the snapshots; the picture is rendered here
                 paths = {name: files.tmp(name) for name in PLOT_FILES}
-                task = helper.submit(write_film_plots, result.scene, _part(result),
+                task = helper.submit(write_film_plots, result.scene, result.part,
                                      replace(result.coating, snapshots=None), out_dir,
                                      film_picture(result.coating, result.scene), paths=paths)
                 for name, tmp in paths.items():
@@ -464,7 +459,7 @@ def write_outputs(result, out_dir: Path, *, recording: bool = True, plots: bool 
                                                                              result.trajectory)})
             if plots:
                 paths = {name: files.tmp(name) for name in PLOT_FILES}
-                child.append(lambda: write_film_plots(result.scene, _part(result), result.coating, out_dir,
+                child.append(lambda: write_film_plots(result.scene, result.part, result.coating, out_dir,
                                                       paths=paths))
             job = _ForkedWriters(child)
             written = {"executed.csv": write_execution_csv(tmp["executed.csv"], robot, result.execution)}

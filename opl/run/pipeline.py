@@ -11,12 +11,13 @@ from pathlib import Path
 
 import numpy as np
 
-from opl.coating.engine import CoatingMap, SprayRecord, coating_sum, record_cuts, simulate_coating, split_record
-from opl.coating.film import FilmFrames
+from opl.coating.engine import simulate_coating
+from opl.coating.film import CoatingMap, FilmFrames
+from opl.coating.record import SprayRecord, coating_sum, record_cuts, split_record
 from opl.errors import ConfigError, KinematicsError, TimingError
-from opl.robot.model import robot_for
+from opl.robot.model import pose_matrix, robot_for
 from opl.planning.planner import Clearance, Plan, PatchOrder, build_toolpath, plan
-from opl.planning.raster import surface_tree
+from opl.planning.patch_geometry import surface_tree
 from opl.scene import Scene
 from opl.run.stages import StageClock, stage
 from opl.geometry.samples import SurfaceSamples, max_edge_for_gun, sample_surface
@@ -35,10 +36,12 @@ COLLISION_STRIDE = 5
 
 @dataclass(frozen=True)
 class RunResult:
-    """Every stage's value for one scene run, and the wall time per stage (clock)."""
+    """Every stage's value for one scene run, and the wall time per stage (clock). A replay (`replay`,
+    `opl play`) executes a given program: it has no plan and no joint path (both None)."""
 
     scene: Scene
-    plan: Plan = field(repr=False)
+    part: object = field(repr=False)
+    plan: Plan | None = field(repr=False)
     robot: object = field(repr=False)
     joint_path: object = field(repr=False)
     trajectory: object = field(repr=False)
@@ -49,24 +52,23 @@ class RunResult:
     film_frames: FilmFrames = field(repr=False)
     clock: StageClock = field(repr=False)
 
-
-def _pose(position_mm: np.ndarray, rotation: np.ndarray) -> np.ndarray:
-    t = np.eye(4)
-    t[:3, :3] = rotation
-    t[:3, 3] = position_mm
-    return t
+    @property
+    def replayed(self) -> bool:
+        """True for a replay: the program was given, not planned."""
+        return self.plan is None
 
 
 def time_cost_matrix(robot, plan_: Plan) -> np.ndarray:
     """(2n + 1)^2 node matrix of robot transition times (s): node 2i / 2i + 1 = start / end of the i-th
     planned raster, node 2n = the robot's home pose; C[a, b] = rest-to-rest move from leaving at a to
     entering at b (1000 s where a pose has no IK solution, so the order avoids it)."""
-    from opl.robot.timing import transition_time_s
+    from opl.robot.gun_off import transition_time_s
 
     poses = []
     for r in plan_.rasters:
         first, last = r.best.strokes[0], r.best.strokes[-1]
-        poses += [_pose(first.positions_mm[0], first.rotations[0]), _pose(last.positions_mm[-1], last.rotations[-1])]
+        poses += [pose_matrix(first.rotations[0], first.positions_mm[0]),
+                  pose_matrix(last.rotations[-1], last.positions_mm[-1])]
     from opl.robot.kinematics import forward_kinematics
 
     poses.append(forward_kinematics(robot, robot.home_q_rad[None])[0])  # the program starts and ends at home
@@ -138,7 +140,7 @@ def film_over_time(gun, samples: SurfaceSamples, record: SprayRecord, frames: in
                    helper: Helper | None = None, helper_samples=None, first=None,
                    first_share: float = FIRST_PIECE_SHARE) -> tuple[CoatingMap, FilmFrames]:
     """The final coating (without snapshots) and the cumulative film frames at `frames` + 1 evenly spaced
-    times (from the record's start to its end). The record is coated in two pieces (`opl.coating.engine.split_record`
+    times (from the record's start to its end). The record is coated in two pieces (`opl.coating.record.split_record`
     at first_share), the first by the helper where there is one, and summed. helper_samples: a Ref to
     the helper's copy of samples, if it has one; first: the first piece, where the helper coats it already
     (see `run_scene`): (its CoatingMap with snapshots, as a Task or `Kept`, a Task of it without)."""
@@ -177,7 +179,7 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
     on_stage = (lambda name, value: None) if on_stage is None else on_stage
     helper = Helper() if helper is None else helper
     from opl.robot.collision import SelfClearance
-    from opl.robot.kinematics import solve_toolpath
+    from opl.robot.joint_path import solve_toolpath
     from opl.robot.timing import time_joint_path
 
     clock = StageClock()
@@ -206,7 +208,8 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
     collisions, log, samples, coating, frames = _execute_and_coat(scene, robot, trajectory, mesh, samples_task,
                                                                   clock, show_progress, film_frames, helper, on_stage)
     clock.processes = 2 if helper.parallel else 1
-    return RunResult(scene, planned, robot, joint_path, trajectory, collisions, log, samples, coating, frames, clock)
+    return RunResult(scene, planned.part, planned, robot, joint_path, trajectory, collisions, log, samples, coating,
+                     frames, clock)
 
 
 def _execute_and_coat(scene: Scene, robot, trajectory, mesh, samples_task, clock: StageClock, show_progress: bool,
@@ -249,24 +252,8 @@ def _execute_and_coat(scene: Scene, robot, trajectory, mesh, samples_task, clock
     return collisions, log, samples, coating, frames
 
 
-@dataclass(frozen=True)
-class ReplayResult:
-    """A replayed joint program (`opl play`): its scene's part, the execution and the film."""
-
-    scene: Scene
-    part: object = field(repr=False)
-    robot: object = field(repr=False)
-    trajectory: object = field(repr=False)
-    collisions: object = field(repr=False)
-    execution: object = field(repr=False)
-    samples: SurfaceSamples = field(repr=False)
-    coating: CoatingMap = field(repr=False)
-    film_frames: FilmFrames = field(repr=False)
-    clock: StageClock = field(repr=False)
-
-
 def replay(scene: Scene, trajectory, robot, *, show_progress: bool = True, film_frames: int = FILM_FRAMES,
-           helper: Helper | None = None, on_stage=None) -> ReplayResult:
+           helper: Helper | None = None, on_stage=None) -> RunResult:
     """Execute a given JointTrajectory (e.g. a user-edited CSV) on the scene's part and coat it. helper and
     on_stage as for `run_scene` (on_stage gets ("part", Part) and ("execution", ExecutionLog))."""
     from opl.geometry.part import load_part
@@ -284,4 +271,4 @@ def replay(scene: Scene, trajectory, robot, *, show_progress: bool = True, film_
                                                                   clock, show_progress, film_frames, helper, on_stage,
                                                                   replaying=True)
     clock.processes = 2 if helper.parallel else 1
-    return ReplayResult(scene, part, robot, trajectory, collisions, log, samples, coating, frames, clock)
+    return RunResult(scene, part, None, robot, None, trajectory, collisions, log, samples, coating, frames, clock)

@@ -569,7 +569,7 @@ def variable_tilt_strategy(study: CornerStudy, optimise_profiles: bool = False, 
 
 
 #: A swarm generation is cut into this many pieces for the two processes (each takes the next when free;
-#: on the corner, 2 pieces: 0.85 s for the swarm, 4: 0.93 s, one process: 1.3 s).
+#: more pieces cost more in transfers than they gain in balance).
 SWARM_PIECES = 2
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from opl.coating.engine import SprayRecord
+from opl.coating.record import SprayRecord
 from opl.gun.deposition import gun_frame
 
 

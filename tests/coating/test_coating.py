@@ -9,14 +9,11 @@ import pytest
 import trimesh
 
 import opl.coating.engine as coating
-from opl.coating.engine import (
-    CoatingMap,
-    SprayRecord,
-    film_statistics,
-    simulate_coating,
-    spray_quadrature,
-    unoccludable_faces,
-)
+from opl.coating.engine import simulate_coating
+from opl.coating.film import CoatingMap, film_statistics
+from opl.coating.occluders import unoccludable_faces
+from opl.coating.quadrature import spray_quadrature
+from opl.coating.record import SprayRecord
 from opl.gun.deposition import deposition_rate, gun_frame
 from opl.errors import ConfigError, GeometryError
 from opl.gun.models import GUN_PRESETS

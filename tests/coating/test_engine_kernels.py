@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from opl.coating.engine import _Engine, _exp_rotation, _log_rotation, _nearest_rotation, spray_quadrature
+from opl.coating.engine import _Engine
+from opl.coating.quadrature import _exp_rotation, _log_rotation, _nearest_rotation, spray_quadrature
 from opl.gun.deposition import rate_in_gun_frame
 from opl.gun.models import GUN_PRESETS, EllipticalBetaGun, ParabolicGun
 from opl.geometry.samples import sample_surface

@@ -2,7 +2,8 @@
 
 import numpy as np
 
-from opl.coating.engine import SprayRecord, simulate_coating
+from opl.coating.engine import simulate_coating
+from opl.coating.record import SprayRecord
 from opl.gun.models import GUN_PRESETS
 from opl.geometry.samples import sample_surface
 

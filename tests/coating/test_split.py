@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from opl.coating.engine import SprayRecord, coating_sum, record_cuts, simulate_coating, split_record
+from opl.coating.engine import simulate_coating
+from opl.coating.record import SprayRecord, coating_sum, record_cuts, split_record
 from opl.gun.models import GUN_PRESETS
 from opl.geometry.samples import sample_surface
 

@@ -9,7 +9,9 @@ import pytest
 import trimesh
 
 import opl.coating.engine as coating
-from opl.coating.engine import RAY_END_MARGIN_MM, _SampleTree, simulate_coating
+from opl.coating.culling import _SampleTree
+from opl.coating.engine import simulate_coating
+from opl.coating.occluders import RAY_END_MARGIN_MM
 from opl.gun.deposition import gun_frame
 from opl.gun.models import GUN_PRESETS
 from opl.geometry.samples import max_edge_for_gun, sample_surface

@@ -10,7 +10,8 @@ import trimesh
 import opl.planning.edges as edges_module
 from opl.planning.edges import _section_layout, edge_stroke_set, faces_near_edges, sharp_edges
 from opl.planning.planner import plan
-from opl.planning.raster import stroke_clear, surface_tree
+from opl.planning.patch_geometry import surface_tree
+from opl.planning.surface_map import stroke_clear
 from opl.scene import load_scene
 
 from .helpers import SCENES, box_mesh, panel_mesh, part_of
@@ -209,7 +210,7 @@ def test_corner_scene_uses_edge_strokes_within_reach_and_on_target():
     assert pl.edges[0].edge.length_mm == pytest.approx(400.0)
     assert any(s.kind == "edge" for r in pl.rasters for s in r.best.strokes)
     from opl.robot.model import robot_for
-    from opl.robot.kinematics import solve_toolpath
+    from opl.robot.joint_path import solve_toolpath
 
     assert not solve_toolpath(robot_for(pl.scene), pl.toolpath).unreachable_strokes
     assert pl.speed_fit.after["within_tolerance_area_fraction"] >= 0.9

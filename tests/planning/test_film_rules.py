@@ -11,8 +11,11 @@ import trimesh
 
 from opl.gun.models import GUN_PRESETS
 from opl.planning.planner import Clearance, plan
-from opl.planning.raster import (LatticeFit, RasterOptions, concave_edges, corner_stroke, fit_speeds, plan_patch,
-                        stroke_influence, surface_tree)
+from opl.planning.corners import concave_edges, corner_stroke
+from opl.planning.film_model import fit_speeds, stroke_influence
+from opl.planning.patch_geometry import surface_tree
+from opl.planning.raster import LatticeFit, plan_patch
+from opl.planning.strokes import RasterOptions
 from opl.scene import load_scene, parse_scene
 from opl.planning.segmentation import make_patch, segment
 from opl.gun.spacing import optimise_spacing
@@ -261,7 +264,7 @@ def test_smooth_segmentation_cuts_at_creases_only():
 
 
 def test_a_tilt_keeps_the_aim_the_standoff_and_a_right_handed_frame():
-    from opl.planning.raster import tilted
+    from opl.planning.strokes import tilted
 
     part = part_of(panel_mesh(400.0, 300.0))
     pl = plan(panel_scene(speed_fit=False), part)

@@ -142,7 +142,7 @@ def test_shipped_scenes(name, patches):  # speed is the planning bench's busines
     # every stroke within the robot's reach: nozzle <= 1.35 m from J2 (the chair's backrest top, on its
     # stand 1.04 m out, is the farthest at 1.32 m), and the IK reaches it
     from opl.robot.model import robot_for
-    from opl.robot.kinematics import solve_toolpath
+    from opl.robot.joint_path import solve_toolpath
 
     j2 = np.array([150.0, 0.0, 486.5])
     assert max(np.linalg.norm(s.positions_mm - j2, axis=1).max() for s in pl.toolpath.strokes) <= 1350.0

@@ -10,7 +10,8 @@ import pytest
 import trimesh
 
 from opl.gun.models import GUN_PRESETS
-from opl.planning.raster import RasterOptions, effective_half_width_mm, plan_patch
+from opl.planning.raster import effective_half_width_mm, plan_patch
+from opl.planning.strokes import RasterOptions
 from opl.planning.segmentation import make_patch, segment
 from opl.gun.spacing import optimise_spacing
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from opl.robot.kinematics import solve_toolpath
+from opl.robot.joint_path import solve_toolpath
 from opl.robot.model import irb52
 from opl.robot.synthetic import raster_toolpath
 from opl.robot.timing import time_joint_path

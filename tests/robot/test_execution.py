@@ -7,7 +7,7 @@ import trimesh
 from opl.errors import ConfigError
 from opl.robot.execution import execute
 from opl.robot.kinematics import forward_kinematics
-from opl.robot.timing import canonical_quaternions
+from opl.robot.trajectory import canonical_quaternions
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +53,7 @@ def test_tracking_error_is_measured_not_assumed(robot, panel_trajectory):
 
     weak = replace(robot, effort_nm=robot.effort_nm * 0.01)
     short = slice(0, 250)
-    from opl.robot.timing import JointTrajectory
+    from opl.robot.trajectory import JointTrajectory
 
     tr = panel_trajectory
     part = JointTrajectory(tr.time_s[short], tr.q[short], tr.qd[short], tr.qdd[short], tr.gun_on[short],

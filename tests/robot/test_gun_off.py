@@ -6,9 +6,11 @@ import pytest
 import trimesh
 
 from opl.robot.collision import check_collisions
-from opl.robot.kinematics import forward_kinematics, solve_toolpath
+from opl.robot.gun_off import RETRY_ROUTES
+from opl.robot.joint_path import solve_toolpath
+from opl.robot.kinematics import forward_kinematics
 from opl.robot.synthetic import lifted_toolpath, straight_stroke
-from opl.robot.timing import RETRY_ROUTES, time_joint_path
+from opl.robot.timing import time_joint_path
 from opl.toolpath import Segment, ToolPath
 
 TOL = 1e-6

@@ -9,14 +9,13 @@ from hypothesis import strategies as st
 
 from opl.errors import ConfigError, KinematicsError
 from opl.robot.bullet import BulletWorld
+from opl.robot.joint_path import FLIP_ABOUT_SPRAY, solve_toolpath
 from opl.robot.kinematics import (
-    FLIP_ABOUT_SPRAY,
     N_BRANCHES,
     forward_kinematics,
     inverse_kinematics,
     poses_from,
     solve_pose,
-    solve_toolpath,
 )
 from opl.robot.model import MAX_JOINT_STEP_RAD, irb52
 from opl.robot.synthetic import panel_raster, raster_toolpath

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from opl.robot.collision import SELF_COLLISION_IGNORED, ClearanceChecker, SelfClearance, check_collisions
-from opl.robot.kinematics import _BranchFit, _choose
+from opl.robot.joint_path import _BranchFit, _choose
 from opl.robot.visuals import link_poses
 
 #: A configuration the chair's first program used for its front legs: the arm reaching back over itself
@@ -67,7 +67,7 @@ def test_branch_choice_prefers_a_self_clear_branch():
 
 @pytest.mark.parametrize("angle_deg", [15.0, -30.0])
 def test_pitched_stroke_keeps_aim_standoff_and_frame(angle_deg):
-    from opl.planning.raster import Stroke, pitched
+    from opl.planning.strokes import Stroke, pitched
 
     n = 5
     # long axis x = world y, travel y = world z (up a wall), spray z = world x

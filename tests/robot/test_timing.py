@@ -6,14 +6,12 @@ import numpy as np
 import pytest
 
 from opl.errors import ConfigError
-from opl.robot.kinematics import forward_kinematics, solve_toolpath
+from opl.robot.gun_off import transition_time_s
+from opl.robot.joint_path import solve_toolpath
+from opl.robot.kinematics import forward_kinematics
 from opl.robot.synthetic import raster_toolpath
-from opl.robot.timing import (
-    DEFAULT_SAMPLE_RATE_HZ,
-    JointTrajectory,
-    time_joint_path,
-    transition_time_s,
-)
+from opl.robot.timing import DEFAULT_SAMPLE_RATE_HZ, time_joint_path
+from opl.robot.trajectory import JointTrajectory
 
 TOL = 1e-6
 

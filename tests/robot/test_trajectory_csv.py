@@ -66,7 +66,7 @@ def test_executed_csv_round_trip_and_replay(tmp_path, robot, panel_trajectory):
 
 
 def _head(tr, n):
-    from opl.robot.timing import JointTrajectory
+    from opl.robot.trajectory import JointTrajectory
 
     s = slice(0, n)
     return JointTrajectory(tr.time_s[s], tr.q[s], tr.qd[s], tr.qdd[s], tr.gun_on[s], tr.patch[s],

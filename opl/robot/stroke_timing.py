@@ -1,0 +1,194 @@
+"""Timing of one spray stroke with toppra, at its constant tool speed (Segment.speed_mm_s).
+
+Toppra parametrises the stroke's joint path with the tool speed as a first-order upper bound
+(x = s_dot^2 <= 1 with the path parameter s = arc length / speed) plus the joint velocity and
+acceleration limits, so the speed is exactly the commanded one wherever the limits allow and lower only
+where they do not (reported as SpeedShortfall). toppra is imported here, and only here, behind
+`_import_toppra`.
+
+Limits used: TIMING_LIMIT_FRACTION of the model's velocity and acceleration limits, so that the
+resampled trajectory stays inside the true limits.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import sys
+import types
+
+import numpy as np
+
+
+class _Deferred(types.ModuleType):
+    """Stands in for a module while toppra imports it; imports the real one on first attribute use."""
+
+    def __getattr__(self, name: str):
+        import importlib
+
+        if name.startswith("__"):  # the import system's questions (__path__, ...) while it stands in
+            raise AttributeError(name)
+        return getattr(importlib.import_module(self.__name__), name)
+
+
+def _import_toppra() -> None:
+    """Import toppra without the matplotlib.pyplot it imports for its plotting helpers (a large share of `opl
+    run`'s start-up; OPL never calls them, and draws its own plots in the helper process): toppra gets
+    stand-ins that import the real modules if it ever uses them. Where matplotlib is loaded already,
+    nothing changes; later imports of matplotlib get the real one."""
+    hidden = [m for m in ("matplotlib", "matplotlib.pyplot") if m not in sys.modules]
+    for m in hidden:
+        sys.modules[m] = _Deferred(m)
+    if len(hidden) == 2:
+        sys.modules["matplotlib"].pyplot = sys.modules["matplotlib.pyplot"]
+    try:
+        import toppra.algorithm  # noqa: F401
+        import toppra.constraint  # noqa: F401
+    finally:
+        for m in hidden:
+            if isinstance(sys.modules.get(m), _Deferred):
+                del sys.modules[m]
+
+
+_import_toppra()
+import toppra  # noqa: E402
+
+from opl.errors import TimingError
+from opl.robot.joint_path import SegmentJoints
+from opl.robot.model import TIMING_LIMIT_FRACTION, RobotModel
+from opl.robot.trajectory import SpeedShortfall
+
+# A stroke slower than this fraction of its commanded speed is reported as a shortfall.
+SPEED_TOLERANCE = 0.01
+
+
+class ToolSpeedConstraint(toppra.constraint.LinearConstraint):
+    """x = s_dot^2 <= x_max everywhere: with s = arc length / speed, x_max = 1 caps the tool speed."""
+
+    def __init__(self, dof: int, x_max: float = 1.0):
+        super().__init__()
+        self.dof = dof
+        self.x_max = x_max
+
+    def compute_constraint_params(self, path, gridpoints, *args, **kwargs):
+        xbound = np.column_stack([np.zeros(len(gridpoints)), np.full(len(gridpoints), self.x_max)])
+        return None, None, None, None, None, None, xbound
+
+
+@dataclass(frozen=True)
+class _StrokeTiming:
+    """A timed stroke: path parameter s (seconds at nominal speed) at grid points, s_dot there, times."""
+
+    seg: SegmentJoints
+    spline: toppra.SplineInterpolator
+    s: np.ndarray
+    sd: np.ndarray
+    t: np.ndarray
+    sdd: np.ndarray  # (N,) constant within each grid interval
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t[-1])
+
+    def evaluate(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """q, qd, qdd (m, 6) at times t (m,) from the stroke's start."""
+        t = np.clip(np.asarray(t, dtype=float), 0.0, self.t[-1])
+        i = np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, len(self.sdd) - 1)
+        dt = t - self.t[i]
+        u = self.sdd[i]
+        s = np.minimum(self.s[i] + self.sd[i] * dt + 0.5 * u * dt * dt, self.s[-1])
+        sd = self.sd[i] + u * dt
+        d1, d2 = self.spline(s, 1), self.spline(s, 2)
+        return self.spline(s), d1 * sd[:, None], d2 * (sd * sd)[:, None] + d1 * u[:, None]
+
+    def state(self, at_end: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        q, qd, qdd = self.evaluate(np.array([self.t[-1] if at_end else 0.0]))
+        return q[0], qd[0], qdd[0]
+
+
+def _stroke_path(seg: SegmentJoints) -> toppra.SplineInterpolator:
+    """The stroke's joint path as a cubic spline of s = arc length / speed (s), knots at the samples."""
+    arc = seg.arc_mm
+    keep = np.concatenate([[True], np.diff(arc) > 1e-6])
+    s = arc[keep] / seg.speed_mm_s
+    if len(s) < 2:
+        raise TimingError(f"stroke {seg.stroke} of patch {seg.patch}: length {arc[-1]:.3g} mm is too short to time")
+    return toppra.SplineInterpolator(s, seg.q[keep], bc_type="not-a-knot" if len(s) > 3 else "natural")
+
+
+def time_stroke(robot: RobotModel, seg: SegmentJoints, start_fraction: float = 1.0,
+                end_fraction: float = 1.0) -> _StrokeTiming:
+    """Time one stroke at its commanded speed, slower only where the joint limits require it.
+
+    start_fraction/end_fraction: the largest speed to enter/leave with, as a fraction of the commanded
+    speed (0: from/to rest); the stroke enters and leaves as fast as that and the limits allow.
+    """
+    path = _stroke_path(seg)
+    s = path.ss_waypoints
+    vlim = robot.velocity_rad_s * TIMING_LIMIT_FRACTION
+    alim = robot.acceleration_rad_s2 * TIMING_LIMIT_FRACTION
+    constraints = [
+        toppra.constraint.JointVelocityConstraint(np.column_stack([-vlim, vlim])),
+        toppra.constraint.JointAccelerationConstraint(np.column_stack([-alim, alim])),
+        ToolSpeedConstraint(6),
+    ]
+    algo = toppra.algorithm.TOPPRA(constraints, path, gridpoints=s, solver_wrapper="seidel",
+                                   parametrizer="ParametrizeConstAccel")
+    x_feasible = algo.compute_feasible_sets()
+    if np.isnan(x_feasible).any():
+        raise TimingError(f"stroke {seg.stroke} of patch {seg.patch}: no feasible speed along the stroke")
+    def attempt(sd_end: float):
+        k = algo.compute_controllable_sets(sd_end, sd_end)
+        if np.isnan(k).any():
+            return None
+        sd_start = math.sqrt(max(0.0, min(start_fraction ** 2, x_feasible[0, 1], k[0, 1])))
+        _, sd, _ = algo.compute_parameterization(sd_start, sd_end)
+        return None if sd is None or np.isnan(sd).any() else sd
+
+    # The fastest end speed (up to the commanded one) from which the stroke can still be timed.
+    hi = math.sqrt(max(0.0, min(end_fraction ** 2, x_feasible[-1, 1])))
+    sd = attempt(hi)
+    if sd is None:
+        lo, sd = 0.0, attempt(0.0)
+        for _ in range(8):
+            mid = 0.5 * (lo + hi)
+            trial = attempt(mid)
+            if trial is None:
+                hi = mid
+            else:
+                lo, sd = mid, trial
+    if sd is None:
+        raise TimingError(f"stroke {seg.stroke} of patch {seg.patch}: toppra found no parametrisation")
+    sd = np.maximum(np.asarray(sd, dtype=float), 0.0)
+    ds = np.diff(s)
+    vsum = sd[:-1] + sd[1:]
+    if np.any(vsum <= 0):
+        raise TimingError(f"stroke {seg.stroke} of patch {seg.patch}: the tool stops inside the stroke")
+    t = np.concatenate([[0.0], np.cumsum(2.0 * ds / vsum)])
+    sdd = (sd[1:] ** 2 - sd[:-1] ** 2) / (2.0 * ds)
+    return _StrokeTiming(seg, path, s, sd, t, sdd)
+
+
+def _shortfalls(robot: RobotModel, st: _StrokeTiming) -> list[SpeedShortfall]:
+    seg = st.seg
+    slow = st.sd < 1.0 - SPEED_TOLERANCE
+    if not slow.any():
+        return []
+    out = []
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], slow.astype(int), [0]])))
+    d1, d2 = st.spline(st.s, 1), st.spline(st.s, 2)
+    sdd_node = np.concatenate([st.sdd, st.sdd[-1:]])
+    vel = np.abs(d1 * st.sd[:, None]) / robot.velocity_rad_s
+    acc = np.abs(d2 * (st.sd ** 2)[:, None] + d1 * sdd_node[:, None]) / robot.acceleration_rad_s2
+    for a, b in zip(edges[::2], edges[1::2]):
+        lo, hi = max(a - 1, 0), min(b, len(st.s) - 1)
+        v_ratio, a_ratio = vel[lo:hi + 1].max(axis=0), acc[lo:hi + 1].max(axis=0)
+        jv, ja = int(np.argmax(v_ratio)), int(np.argmax(a_ratio))
+        limiting = (f"j{jv + 1} velocity" if v_ratio[jv] >= a_ratio[ja] else f"j{ja + 1} acceleration")
+        out.append(SpeedShortfall(
+            segment_index=seg.segment_index, patch=seg.patch, stroke=seg.stroke,
+            start_mm=float(st.s[a] * seg.speed_mm_s), end_mm=float(st.s[b - 1] * seg.speed_mm_s),
+            length_mm=float(st.s[-1] * seg.speed_mm_s), min_speed_mm_s=float(st.sd[a:b].min() * seg.speed_mm_s),
+            commanded_mm_s=seg.speed_mm_s, limiting=limiting))
+    return out
