@@ -112,7 +112,7 @@ class PlanningSpec:
     surface_spacing: space the raster lines w apart along the surface across the strokes (true) or
     along the projection plane (false, the paper's way). edge_strokes: spray the sharp external edges
     between painted faces (dihedral at most edge_dihedral_max_rad, at least edge_min_length_mm long) with
-    opl.studies.corner3d's variable-tilt strokes (opl.planning.edges).
+    opl.studies.edge_strokes' variable-tilt strokes (opl.planning.edges).
     """
 
     segmentation: str = "planar"

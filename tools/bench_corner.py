@@ -25,7 +25,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from opl.commands.corner import format_table  # noqa: E402
 from opl.studies.corner2d import PAPER_DEVIATION, PAPER_HEIGHTS_MM, paper_variants, solve_paper_corner  # noqa: E402
-from opl.studies.corner3d import make_study, run_strategies, variable_tilt_strategy  # noqa: E402
+from opl.studies.corner3d import make_study  # noqa: E402
+from opl.studies.corner_strategies import run_strategies  # noqa: E402
+from opl.studies.tilt import variable_tilt_strategy  # noqa: E402
 
 
 def strategy_tables(guns, angles, seed, de) -> None:

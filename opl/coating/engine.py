@@ -57,7 +57,8 @@ import numpy as np
 from opl.errors import ConfigError
 from opl.gun.models import EllipticalBetaGun, GunModel, ParabolicGun
 from opl.geometry.samples import SurfaceSamples
-from opl.geometry.visibility import build_occluders, leaves_on_pieces
+from opl.geometry.terrain import build_occluders
+from opl.geometry.visibility import leaves_on_pieces
 from opl.coating.culling import BRANCHING, LEAF_SIZE, _Level, _SampleTree
 from opl.coating.film import CoatingMap
 from opl.coating.occluders import OCCLUSION_BACKENDS, make_occluder, unoccludable_faces

@@ -43,7 +43,8 @@ def run(args) -> int:
     _check(args)
     if args.paper:
         return _run_paper(args)
-    from opl.studies.corner3d import make_study, run_strategies
+    from opl.studies.corner3d import make_study
+    from opl.studies.corner_strategies import run_strategies
 
     study = make_study(gun_preset(args.gun), args.angle_deg, args.target_mm, band_mm=args.band_mm)
     results = run_strategies(study, seed=args.seed, method=args.optimiser)

@@ -239,8 +239,8 @@ def run(args) -> int:
         print(f"  reach      {len(tilts)} stroke(s) tilted into reach, {len(result.reach_fixes) - len(tilts)} still out of it")
     print(f"  strokes    {result.n_strokes}, spray length {lengths.get('stroke', 0.0) / 1000:.2f} m, "
           f"estimated spray time {sum(r.best.time_s for r in result.rasters):.1f} s")
-    print(f"  path       {result.toolpath.length_mm / 1000:.2f} m in total; order {result.order.order.tolist()} "
-          f"({result.order.method}, {result.order.cost_kind} {result.order.total_cost:.0f})")
+    print(f"  path       {result.toolpath.length_mm / 1000:.2f} m in total; order {result.sequence.order.tolist()} "
+          f"({result.sequence.method}, {result.cost_kind} {result.sequence.total_cost:.0f})")
     print(f"  planned in {sum(result.timings_s.values()):.2f} s; wrote {out}/toolpath.csv, plan.json"
           + ("" if args.no_rrd else ", plan.rrd"))
     return 0

@@ -1,6 +1,7 @@
 """Concave corners (opl.planning.raster, step 8): the boundary edges of a patch where the surface meets a
 wall (`concave_edges`), which neither face's raster can put its footprint past, and the stroke laid along
-them with the gun on the bisector of the two normals (`corner_stroke`).
+them with the gun on the bisector of the two normals (`corner_stroke`); the planner's `corner_strokes`
+stage adds that stroke to the chosen rasters (`with_corner_strokes`).
 
 Everything here is in the world frame, mm, s.
 """
@@ -16,14 +17,18 @@ from opl.gun.models import GunModel
 from opl.geometry.part import Part
 from opl.geometry.rays import first_hits
 from opl.planning.patch_geometry import _PatchGeometry
+from opl.planning.patterns import with_strokes
 from opl.planning.segmentation import Patch
-from opl.planning.strokes import Stroke
+from opl.planning.strokes import PatchRaster, Stroke
 from opl.planning.surface_map import _blocked, _clear
+from opl.scene import Scene
 
 #: Concave corners: an edge is one when a ray CORNER_LIFT_MM off the face, across the edge, meets a wall
 #: within CORNER_GAP_MM (`concave_edges`).
 CORNER_LIFT_MM = 5.0
 CORNER_GAP_MM = 40.0
+#: A corner stroke whose aim points lie (median) within this of another's is the same corner.
+CORNER_DUPLICATE_MM = 40.0
 
 
 def concave_edges(part: Part, patch: Patch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -116,3 +121,36 @@ def corner_stroke(part: Part, patch: Patch, gun: GunModel, speed_mm_s: float, st
         return None
     a0, a1 = best[0], best[-1] + 1
     return Stroke(pos[a0:a1], rot[a0:a1], surf[a0:a1], float(speed_mm_s), patch.index, line, "corner")
+
+
+def with_corner_strokes(rasters: tuple[PatchRaster, ...], part: Part, tree, scene: Scene, v_mm_s: float
+                        ) -> tuple[PatchRaster, ...]:
+    """The chosen rasters with a stroke along each concave corner (`corner_stroke`) added
+    to the patch it bounds, at the start or the end of its strokes (whichever is nearer), flown toward the
+    neighbouring stroke's end. A corner two patches share gets one stroke (the larger patch's)."""
+    p = scene.planning
+    by_area = sorted(range(len(rasters)), key=lambda i: -rasters[i].patch.area_mm2)
+    out = list(rasters)
+    taken: list[np.ndarray] = []
+    for i in by_area:
+        r = rasters[i]
+        best = r.best
+        line = max(s.line for s in best.strokes) + 1
+        c = corner_stroke(part, r.patch, scene.gun, v_mm_s, p.step_mm, line, tree, p.min_nozzle_z_mm)
+        if c is None:
+            continue
+        if any(np.median(cKDTree(t).query(c.surface_mm)[0]) < CORNER_DUPLICATE_MM for t in taken):
+            continue
+        taken.append(c.surface_mm)
+        strokes = list(best.strokes)
+        first, last = strokes[0].start_mm, strokes[-1].end_mm
+        d_first = min(np.linalg.norm(c.start_mm - first), np.linalg.norm(c.end_mm - first))
+        d_last = min(np.linalg.norm(c.start_mm - last), np.linalg.norm(c.end_mm - last))
+        if d_last <= d_first:
+            c = c if np.linalg.norm(c.start_mm - last) <= np.linalg.norm(c.end_mm - last) else c.reversed()
+            strokes.append(c)
+        else:
+            c = c if np.linalg.norm(c.end_mm - first) <= np.linalg.norm(c.start_mm - first) else c.reversed()
+            strokes.insert(0, c)
+        out[i] = with_strokes(r, strokes, p.approach_mm)
+    return tuple(out)

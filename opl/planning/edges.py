@@ -8,7 +8,7 @@ NORMAL_RAD) are chained; a chain is cut into straight runs (no vertex farther th
 chord), and runs shorter than min_length_mm are dropped. Each run is a `SharpEdge`: its ends, the two
 sides' mean normals (made normal to the edge), its dihedral and the patch on each side.
 
-Strokes (`edge_stroke_set`). opl.studies.corner3d.edge_strokes optimises the variable-tilt set for the edge's
+Strokes (`edge_stroke_set`). opl.studies.edge_strokes.edge_strokes optimises the variable-tilt set for the edge's
 dihedral (edge stroke on the bisector, face strokes at tuned offsets, standoffs and speeds) on two
 half-planes, with each face's ordinary raster taking over at `raster_start_mm` from the edge; the
 optimisation depends on the dihedral only (rounded to 1 deg, cached), so each edge maps the same
@@ -25,6 +25,10 @@ then lies within w/2 of raster_start, a line across it ends where a parallel lin
 Where a face keeps a raster line parallel to the edge just past the band, that face's edge strokes are
 spread evenly between the first face stroke and that line (`EdgeSet.meeting`), so the spacing runs on
 without a gap or an overlap of up to w; the planner's speed fit then settles the film over the real faces.
+
+Into the rasters (`with_edge_strokes`, the planner's `edge_strokes` stage). Each edge's strokes kept (aimed
+at the painted surface and clear of the part) are zigzagged across the edge and added to one adjacent
+patch; an `EdgePlan` records what each edge got.
 """
 
 from __future__ import annotations
@@ -35,10 +39,16 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
-from opl.studies.corner3d import DIHEDRAL_RANGE_DEG, CornerStroke, ExternalCorner, edge_strokes, section_frame
+from opl.studies.corner3d import DIHEDRAL_RANGE_DEG, CornerStroke, ExternalCorner
+from opl.studies.edge_strokes import edge_strokes, section_frame
 from opl.gun.models import GunModel
+from opl.gun.spacing import SpacingResult
 from opl.geometry.part import Part
-from opl.planning.strokes import Stroke
+from opl.planning.patterns import with_strokes
+from opl.planning.strokes import PatchRaster, Stroke
+from opl.planning.surface_map import stroke_clear
+from opl.scene import Scene
+from opl.workers import Helper
 
 #: Sharp mesh edges chain when their directions are within STRAIGHT_RAD and their normals within NORMAL_RAD.
 STRAIGHT_RAD = math.radians(5.0)
@@ -217,7 +227,7 @@ LAYOUTS_KEPT = 32
 def _section_layout(dihedral_deg: float, gun: GunModel, standoff_mm: float, target_mm: float, spacing_mm: float,
                     speed_mm_s: float, seed: int, helper=None) -> tuple[tuple[CornerStroke, ...], float]:
     """The optimised variable-tilt strokes of a corner of this dihedral in its section frame, and the
-    distance at which the faces' rasters take over (opl.studies.corner3d.edge_strokes on a unit edge); kept for
+    distance at which the faces' rasters take over (opl.studies.edge_strokes.edge_strokes on a unit edge); kept for
     the same arguments (a helper only shares out the work: it does not change the result)."""
     key = (dihedral_deg, gun, standoff_mm, target_mm, spacing_mm, speed_mm_s, seed)
     if key not in _LAYOUTS:
@@ -400,3 +410,95 @@ def faces_near_edges(part: Part, edges, distance_mm: float) -> np.ndarray:
         dist = np.linalg.norm(rel - np.outer(s, e.direction), axis=1)
         mask |= (s >= 0.0) & (s <= e.length_mm) & (dist <= distance_mm)
     return mask & part.paint_mask
+
+
+@dataclass(frozen=True)
+class EdgePlan:
+    """The edge strokes laid at one sharp edge (`with_edge_strokes`): the edge, the set's raster_start_mm, the patch
+    the strokes were added to (-1: none), how many of the set's strokes were kept (aimed at the painted
+    surface and clear of the part) of how many, and why none were laid ("" when some were)."""
+
+    edge: SharpEdge
+    raster_start_mm: float
+    patch: int
+    strokes: int
+    of: int
+    skipped: str = ""
+
+    def as_dict(self) -> dict:
+        start = None if math.isnan(self.raster_start_mm) else self.raster_start_mm
+        return self.edge.as_dict() | {"raster_start_mm": start, "patch": self.patch,
+                                      "strokes": self.strokes, "of": self.of, "skipped": self.skipped}
+
+
+def with_edge_strokes(rasters: tuple[PatchRaster, ...], part: Part, labels: np.ndarray, tree, scene: Scene,
+                      spacing: SpacingResult, helper: Helper | None = None) -> tuple[tuple[PatchRaster, ...], tuple[EdgePlan, ...]]:
+    """The chosen rasters with the variable-tilt strokes of every sharp external edge (module docstring): the
+    two adjacent patches' raster strokes cut out of the edge's band, each face's edge strokes spread to
+    meet a raster line parallel to the edge just past it, the strokes aimed at the painted surface and
+    clear of the part kept, zigzagged across the edge and added to the larger adjacent patch that still
+    has strokes, at the start or the end of its strokes (whichever is nearer). A patch left with no
+    stroke is dropped (the edge strokes paint it). An edge beside a patch that reaches under
+    MIN_FACE_SPACINGS spacings from it is left to the rasters (module docstring, Narrow faces)."""
+    p = scene.planning
+    edges = sharp_edges(part, labels, p.edge_dihedral_max_rad, p.edge_min_length_mm)
+    if not edges:
+        return rasters, ()
+    w, v = spacing.w_mm, spacing.v_mm_s
+    index = {r.patch.index: i for i, r in enumerate(rasters)}
+    sets, report = [], []
+    for e in edges:
+        reach = [face_extent_mm(part, rasters[index[q]].patch.faces, e, f) if q in index else 0.0
+                 for f, q in zip((1, 2), e.patches)]
+        if min(reach) < MIN_FACE_SPACINGS * w:
+            report.append(EdgePlan(e, math.nan, -1, 0, 0,
+                                   f"a side reaches {min(reach):.0f} mm from the edge, under {MIN_FACE_SPACINGS:g} "
+                                   f"spacing ({w:.0f} mm): left to the rasters"))
+            continue
+        sets.append(edge_stroke_set(e, scene.gun, scene.standoff_mm, scene.coating.target_mm, w, v,
+                                    p.edge_overspray_along_mm, p.seed, helper))
+    painted = cKDTree(part.face_centers_mm[part.paint_mask])
+    near = ON_SURFACE_SPACINGS * w
+    strokes = {r.patch.index: list(r.best.strokes) for r in rasters}
+    for pid in strokes:
+        mine = [es for es in sets if pid in es.edge.patches]
+        strokes[pid] = keep_out(strokes[pid], mine, 2.0 * scene.gun.half_length_mm, painted, near)
+    extra: dict[int, list[Stroke]] = {}
+    for es in sets:
+        for face, pid in zip((1, 2), es.edge.patches):
+            es = es.meeting(face, parallel_line_mm(es, face, strokes.get(pid, [])))
+        owners = [q for q in es.edge.patches if q in strokes]
+        if not owners:
+            continue
+        owner = max(owners, key=lambda q: (len(strokes[q]) > 0, rasters[index[q]].patch.area_mm2, -q))
+        line = max([s.line for s in strokes[owner]] + [s.line for s in extra.get(owner, [])] + [-1]) + 1
+        world = es.world_strokes(p.step_mm, owner, line)
+        keep = [i for i, s in enumerate(world) if on_surface(s, painted, near, es.edge)
+                and stroke_clear(part, tree, s, es.strokes[i].standoff_mm, p.min_nozzle_z_mm)]
+        if not keep:
+            report.append(EdgePlan(es.edge, es.raster_start_mm, owner, 0, len(world)))
+            continue
+        across = [float((world[i].surface_mm[0] - es.edge.start_mm) @ es.frame[:, 0]) for i in keep]
+        extra.setdefault(owner, []).extend(zigzag([world[i] for i in keep], across))
+        report.append(EdgePlan(es.edge, es.raster_start_mm, owner, len(keep), len(world)))
+    out = []
+    for r in rasters:
+        pid = r.patch.index
+        own, add = strokes[pid], extra.get(pid, [])
+        if add and own:
+            first, last = own[0].start_mm, own[-1].end_mm
+            options = [(np.linalg.norm(seq[0].start_mm - last), "end", seq) for seq in (add, _flipped(add))]
+            options += [(np.linalg.norm(seq[-1].end_mm - first), "start", seq) for seq in (add, _flipped(add))]
+            _, where, seq = min(options, key=lambda o: o[0])
+            own = own + seq if where == "end" else seq + own
+        elif add:
+            own = add
+        if not own:
+            continue
+        out.append(with_strokes(r, own, p.approach_mm))
+    return tuple(out), tuple(report)
+
+
+def _flipped(strokes: list[Stroke]) -> list[Stroke]:
+    """The same strokes flown in the opposite order and direction."""
+    return [s.reversed() for s in strokes[::-1]]

@@ -1,15 +1,19 @@
 """Connection patterns of a raster (opl.planning.raster, step 6): the spray order and orientation of its
 strokes and the gun-off moves between them. "zigzag" reverses every other line (short turns); "one-way"
-sprays every line the same way and flies back with the gun off over a lifted midpoint.
+sprays every line the same way and flies back with the gun off over a lifted midpoint. A later stage that
+changes a chosen candidate's strokes (corner and edge strokes, reach tilts, fitted speeds) reconnects
+them with the candidate's pattern (`with_strokes`).
 
 Everything here is in the world frame, mm.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
-from opl.planning.strokes import Stroke
+from opl.planning.strokes import PatchRaster, Stroke
 
 
 def _lifted(a: np.ndarray, b: np.ndarray, up: np.ndarray, lift: float) -> np.ndarray:
@@ -42,3 +46,13 @@ def connections(ordered: list[Stroke], pattern: str, plane_normal: np.ndarray, l
         else:
             conns.append(np.vstack([a.end_mm, b.start_mm]))
     return conns
+
+
+def with_strokes(raster: PatchRaster, strokes: list[Stroke], approach_mm: float) -> PatchRaster:
+    """The raster with its chosen candidate's strokes replaced by `strokes` (in spray order) and the
+    connections between them rebuilt with the candidate's pattern (`connections`, lifted by approach_mm)."""
+    best = raster.best
+    conns = connections(strokes, best.pattern, best.plane.normal, approach_mm)
+    cands = list(raster.candidates)
+    cands[raster.chosen] = replace(best, strokes=tuple(strokes), connections=tuple(conns))
+    return replace(raster, candidates=tuple(cands))

@@ -121,12 +121,12 @@ def build_report(result) -> dict:
         "skipped_patches": [{"patch": int(i), "reason": why} for i, why in plan.skipped],
         "sequence": [
             {"patch": int(p), "direction": "reversed" if rev else "forward"}
-            for p, rev in zip(plan.order.order, plan.order.reversed)
+            for p, rev in zip(plan.sequence.order, plan.sequence.reversed)
         ],
         "sequencing": {
-            "method": plan.order.method,
-            "cost": plan.order.cost_kind,
-            "total_cost": _f(plan.order.total_cost),
+            "method": plan.sequence.method,
+            "cost": plan.cost_kind,
+            "total_cost": _f(plan.sequence.total_cost),
             "transition_length_mm": _f(lengths.get("transition", 0.0)),
             "turn_length_mm": _f(lengths.get("turn", 0.0)),
         },

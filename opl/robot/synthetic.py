@@ -124,7 +124,7 @@ def straight_stroke(start_mm, end_mm, spray, speed_mm_s: float = 400.0, patch: i
 
 
 def lifted_toolpath(strokes: list[Segment], home_mm, approach_mm: float = 100.0) -> ToolPath:
-    """Strokes joined as the planner joins patches (opl.planning.planner.build_toolpath): an approach from the
+    """Strokes joined as the planner joins patches (opl.planning.assemble.build_toolpath): an approach from the
     home point via the first stroke's start lifted back along its spray axis by approach_mm, transitions
     through both lifted ends, and a retreat via the last end lifted to the home point."""
     home = np.asarray(home_mm, dtype=float)

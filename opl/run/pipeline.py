@@ -16,7 +16,8 @@ from opl.coating.film import CoatingMap, FilmFrames
 from opl.coating.record import SprayRecord, coating_sum, record_cuts, split_record
 from opl.errors import ConfigError, KinematicsError, TimingError
 from opl.robot.model import pose_matrix, robot_for
-from opl.planning.planner import Clearance, Plan, PatchOrder, build_toolpath, plan
+from opl.planning.assemble import Clearance, build_toolpath
+from opl.planning.planner import Plan, plan
 from opl.planning.patch_geometry import surface_tree
 from opl.scene import Scene
 from opl.run.stages import StageClock, stage
@@ -98,13 +99,12 @@ def resequence_by_time(robot, plan_: Plan) -> Plan:
     seq = sequence_patches(endpoints, method=p.sequencing, cost=cost, home=np.asarray(p.home_mm, float),
                            return_home=True, seed=p.seed)
     ids = np.array([r.patch.index for r in plan_.rasters])
-    order = PatchOrder(ids[np.asarray(seq.order)], np.asarray(seq.reversed, dtype=bool), float(seq.total_cost),
-                       tuple(seq.transition_costs), seq.method, "time")
+    sequence = replace(seq, order=ids[seq.order])
     by_patch = {r.patch.index: r for r in plan_.rasters}
-    meta = dict(plan_.toolpath.meta, sequence_cost=order.total_cost, sequence_cost_kind="time")
+    meta = dict(plan_.toolpath.meta, sequence_cost=sequence.total_cost, sequence_cost_kind="time")
     clearance = Clearance(*surface_tree(plan_.part), p.approach_mm, p.min_nozzle_z_mm)
-    toolpath = build_toolpath(by_patch, order, p.home_mm, p.approach_mm, meta, clearance)
-    return replace(plan_, order=order, toolpath=toolpath)
+    toolpath = build_toolpath(by_patch, sequence, p.home_mm, p.approach_mm, meta, clearance)
+    return replace(plan_, sequence=sequence, cost_kind="time", toolpath=toolpath)
 
 
 #: The record is coated in two pieces cut at the gun-off sample nearest this share of the gun-on time,

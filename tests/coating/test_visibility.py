@@ -15,7 +15,8 @@ from opl.coating.occluders import RAY_END_MARGIN_MM
 from opl.gun.deposition import gun_frame
 from opl.gun.models import GUN_PRESETS
 from opl.geometry.samples import max_edge_for_gun, sample_surface
-from opl.geometry.visibility import HIDDEN, UNCERTAIN, VISIBLE, build_occluders, certify, leaves_on_pieces
+from opl.geometry.terrain import build_occluders
+from opl.geometry.visibility import HIDDEN, UNCERTAIN, VISIBLE, certify, leaves_on_pieces
 
 from .helpers import line_record, plane_mesh, raster_record
 

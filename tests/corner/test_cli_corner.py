@@ -5,7 +5,7 @@ import json
 import pytest
 
 from opl.cli import main
-from opl.studies.corner3d import STRATEGIES
+from opl.studies.corner_strategies import STRATEGIES
 
 
 def run_cli(capsys, *argv):

@@ -12,13 +12,13 @@ from opl.studies.corner3d import (
     ExternalCorner,
     _swap_faces,
     check_dihedral_deg,
-    edge_strokes,
     landed_fraction,
     make_study,
-    run_strategies,
     stroke_film_sampled,
     stroke_films,
 )
+from opl.studies.corner_strategies import run_strategies
+from opl.studies.edge_strokes import edge_strokes
 from opl.gun.deposition import deposition_rate
 from opl.errors import ConfigError, GeometryError
 from opl.gun.models import GUN_PRESETS

@@ -105,8 +105,8 @@ def test_sequencing_by_robot_time(tmp_path):
                                                      'segmentation = "planar"\n': "",
                                                      "seed = 3": 'seed = 3\nsequencing_cost = "time"'}))
     result = run_scene(scene, show_progress=False, film_frames=2)
-    order = result.plan.order
-    assert order.cost_kind == "time" and len(order.order) == 2
+    order = result.plan.sequence
+    assert result.plan.cost_kind == "time" and len(order.order) == 2
     cost = time_cost_matrix(robot_for(scene), result.plan)
     assert np.all(cost[cost > 0] < 10.0)  # every pose reachable, moves of seconds
     index = {r.patch.index: i for i, r in enumerate(result.plan.rasters)}

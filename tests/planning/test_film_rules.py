@@ -10,7 +10,8 @@ import pytest
 import trimesh
 
 from opl.gun.models import GUN_PRESETS
-from opl.planning.planner import Clearance, plan
+from opl.planning.assemble import Clearance
+from opl.planning.planner import plan
 from opl.planning.corners import concave_edges, corner_stroke
 from opl.planning.film_model import fit_speeds, stroke_influence
 from opl.planning.patch_geometry import surface_tree
@@ -307,7 +308,7 @@ def test_the_tilt_search_tries_the_chosen_number_of_lines_on_each_side():
     and the single stroke only; 1: the outermost lines too; 2: the next ones in; 3: every line once."""
     from types import SimpleNamespace
 
-    from opl.planning.planner import tilt_search_strokes
+    from opl.planning.speed_fit import tilt_search_strokes
 
     strokes = [SimpleNamespace(patch=0, line=k, kind="raster") for k in range(5)]
     strokes += [SimpleNamespace(patch=0, line=5, kind="corner"), SimpleNamespace(patch=1, line=0, kind="raster")]

@@ -58,10 +58,10 @@ def test_toolpath_structure():
     # every patch's strokes appear once, contiguous, in the sequence's order
     order = [s.patch for s in segs if s.kind == "stroke"]
     runs = [p for i, p in enumerate(order) if i == 0 or order[i - 1] != p]
-    assert runs == pl.order.order.tolist() and sorted(runs) == [0, 1, 2]
+    assert runs == pl.sequence.order.tolist() and sorted(runs) == [0, 1, 2]
     assert pl.n_strokes == sum(len(r.best.strokes) for r in pl.rasters)
     # a reversed patch is sprayed from its chosen raster's end to its start
-    for pid, rev in zip(pl.order.order, pl.order.reversed):
+    for pid, rev in zip(pl.sequence.order, pl.sequence.reversed):
         first = next(s for s in segs if s.kind == "stroke" and s.patch == pid)
         best = pl.rasters[pid].best
         assert np.allclose(first.positions_mm[0], best.end_mm if rev else best.start_mm)
@@ -80,8 +80,8 @@ def test_sequencing_methods_agree_on_a_small_case_and_cost_can_be_injected():
     part = three_panels()
     exact = plan(scene_for(sequencing="exact"), part)
     aco = plan(scene_for(sequencing="aco"), part)
-    assert aco.order.total_cost == pytest.approx(exact.order.total_cost)
-    assert exact.order.cost_kind == "distance"
+    assert aco.sequence.total_cost == pytest.approx(exact.sequence.total_cost)
+    assert exact.cost_kind == "distance"
     calls = []
 
     def cost(exit_point, entry_point):  # e.g. the robot's transition time; here: z moves cost 10x
@@ -90,8 +90,8 @@ def test_sequencing_methods_agree_on_a_small_case_and_cost_can_be_injected():
         return float(np.hypot(d[0], d[1]) + 10 * abs(d[2]))
 
     timed = plan(scene_for(sequencing="exact", sequencing_cost="time"), part, transition_cost=cost)
-    assert calls and timed.order.cost_kind == "injected"
-    legs = [(p, r) for p, r in zip(timed.order.order, timed.order.reversed)]
+    assert calls and timed.cost_kind == "injected"
+    legs = [(p, r) for p, r in zip(timed.sequence.order, timed.sequence.reversed)]
     assert len(legs) == 3
     with pytest.raises(ConfigError, match='sequencing_cost = "time" needs the robot'):
         plan(scene_for(sequencing_cost="time"), part)
@@ -126,7 +126,7 @@ def test_a_patch_the_nozzle_cannot_reach_is_skipped_and_reported():
     mask = np.r_[np.ones(len(panel.faces), bool), np.zeros(len(wall.faces), bool), np.ones(len(other.faces), bool)]
     pl = plan(scene_for(), part_of(both, mask))
     assert len(pl.skipped) == 1 and "inside or right behind the part" in pl.skipped[0][1]
-    assert len(pl.rasters) == 1 and pl.order.order.tolist() == [pl.rasters[0].patch.index]
+    assert len(pl.rasters) == 1 and pl.sequence.order.tolist() == [pl.rasters[0].patch.index]
 
 
 @pytest.mark.slow

@@ -1,0 +1,174 @@
+"""Speeds (`speed_fit`): the film every stroke lays at every painted face (3D deposition law, the part's
+self-occlusion) is linear in 1 / speed, so the speeds are fitted to put the largest area within
+target +- tolerance (`fit_stroke_speeds`); strips, corner strokes and outermost lines first try tilts
+(`tilt_search_strokes`), and strokes that do more harm than good are dropped (`SpeedFit`). This is where
+overspray between patches, narrow strips and curvature are compensated. The film model itself is
+opl.planning.film_model.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from opl.geometry.part import Part
+from opl.planning.film_model import film_figures, fit_speeds, stroke_influence
+from opl.planning.patterns import with_strokes
+from opl.planning.strokes import PatchRaster, Stroke, tilted
+from opl.planning.surface_map import TILTS_RAD, stroke_clear
+from opl.scene import Scene
+from opl.workers import Helper
+
+#: The speed fit predicts the film at up to FIT_MAX_FACES painted faces, strokes sampled every FIT_STEP_MM.
+FIT_MAX_FACES = 3000
+FIT_STEP_MM = 6.0
+#: A tilt of a strip's stroke is kept when the predicted film gains more than this area fraction.
+TILT_GAIN = 0.002
+
+
+@dataclass(frozen=True)
+class SpeedFit:
+    """Per-stroke speeds fitted to the film target over the painted faces (module docstring).
+
+    speeds_mm_s: {(patch, stroke index in the chosen candidate, after drops): speed}; before / after:
+    the predicted film's figures over the painted faces (`film_figures`), with the raster speed and with
+    the fitted speeds; predicted_mm: (m,) film at the faces `fit_faces(part)` with the fitted speeds; dropped: (patch, stroke index before drops) of the strokes left out."""
+
+    speeds_mm_s: dict
+    before: dict
+    after: dict
+    predicted_mm: np.ndarray = field(repr=False)
+    dropped: tuple[tuple[int, int], ...] = ()
+
+    def as_dict(self) -> dict:
+        v = np.array(list(self.speeds_mm_s.values()), dtype=float)
+        return {"strokes": int(len(v)), "min_mm_s": float(v.min()) if len(v) else None,
+                "max_mm_s": float(v.max()) if len(v) else None, "before": self.before, "after": self.after,
+                "dropped": [{"patch": p, "stroke": i} for p, i in self.dropped]}
+
+
+def fit_faces(part: Part) -> np.ndarray:
+    """The painted faces the speed fit predicts the film at: all of them, or every k-th of more than
+    FIT_MAX_FACES (the film is smooth over the footprint's scale, tens of faces across)."""
+    faces = part.painted_faces
+    return faces[:: max(1, int(math.ceil(len(faces) / FIT_MAX_FACES)))]
+
+
+def _tilt_options(stroke: Stroke, part: Part, tree, reach, scene: Scene, pts: np.ndarray, nrm: np.ndarray
+                  ) -> list[tuple[Stroke, np.ndarray]]:
+    """The tilted variants of a stroke (TILTS_RAD, least tilt first) that stay clear of the part and that
+    the robot reaches (where `reach` is given), each with its influence column on the fit faces."""
+    out = []
+    for tilt in TILTS_RAD[1:]:
+        cand = tilted(stroke, tilt, scene.standoff_mm)
+        if not stroke_clear(part, tree, cand, scene.standoff_mm, scene.planning.min_nozzle_z_mm):
+            continue
+        if reach is not None and not reach(cand):
+            continue
+        out.append((cand, stroke_influence(scene.gun, [cand], pts, nrm, part.mesh, step_mm=FIT_STEP_MM)[:, 0]))
+    return out
+
+
+def _influence_column(stroke: Stroke, gun, pts: np.ndarray, nrm: np.ndarray, part: Part) -> np.ndarray:
+    """`stroke_influence` of one stroke (its column of the speed fit's matrix)."""
+    return stroke_influence(gun, [stroke], pts, nrm, part.mesh, step_mm=FIT_STEP_MM)[:, 0]
+
+
+def tilt_search_strokes(strokes: list[Stroke], rasters, lines_per_side: int) -> list[int]:
+    """Indices of the strokes the tilt search tries: corner and edge strokes, the one stroke of a patch,
+    and the `lines_per_side` raster lines on each side of every patch (the planning's tilt_search_lines)."""
+    single = {r.patch.index for r in rasters if len(r.best.strokes) == 1}
+    outer = set()
+    for r in rasters:
+        lines = sorted({s.line for s in r.best.strokes if s.kind == "raster"})
+        k = min(lines_per_side, (len(lines) + 1) // 2)
+        outer |= {(r.patch.index, line) for line in lines[:k] + lines[len(lines) - k:]}
+    return [j for j, s in enumerate(strokes)
+            if s.kind in ("corner", "edge") or s.patch in single or (s.patch, s.line) in outer]
+
+
+def _refine_tilts(strokes: list[Stroke], infl: np.ndarray, rasters, part: Part, tree, reach, scene: Scene,
+                  area: np.ndarray, helper: Helper | None = None, refs: tuple = ()) -> tuple[list[Stroke], np.ndarray]:
+    """`fit_stroke_speeds`' tilt search: the strokes and their influence columns after it. The tilted
+    variants do not depend on one another, so they are built first (shared with the helper: refs are its
+    (part, tree, reach)); the choice among them goes stroke after stroke."""
+    p = scene.planning
+    target, tol = scene.coating.target_mm, scene.coating.tolerance
+    faces = fit_faces(part)
+    pts, nrm = part.face_centers_mm[faces], part.face_normals[faces]
+    v0 = np.array([s.speed_mm_s for s in strokes])
+    strokes, infl = list(strokes), infl.copy()
+    tried = tilt_search_strokes(strokes, rasters, p.tilt_search_lines)
+    if helper is None or not refs:
+        helper, refs = Helper(), (part, tree, reach)
+    if refs[2] is None:
+        refs = (*refs[:2], reach)
+    options = dict(zip(tried, helper.map(_tilt_options, [strokes[j] for j in tried], *refs, scene, pts, nrm)))
+
+    fit = (area, target, v0, tol, p.v_max_mm_s)
+    current = _tilt_score(None, infl, 0, *fit)
+    for j in tried:
+        best = None
+        scores = helper.map(_tilt_score, [col for _, col in options[j]], infl, j, *fit)
+        for (cand, col), got in zip(options[j], scores):
+            if got > current + TILT_GAIN and (best is None or got > best[0]):
+                best = (got, cand, col)
+        if best is not None:
+            current, strokes[j], infl[:, j] = best[0], best[1], best[2]
+    return strokes, infl
+
+
+def _tilt_score(col: np.ndarray | None, infl: np.ndarray, j: int, area: np.ndarray, target: float, v0: np.ndarray,
+                tol: float, v_max_mm_s: float) -> float:
+    """The tilt search's figure: the predicted area fraction within tolerance after a quick speed fit, with
+    column j of the influence matrix replaced by col (None: as it is)."""
+    if col is not None:
+        infl = infl.copy()
+        infl[:, j] = col
+    v = fit_speeds(infl, area, target, v0, tol, v_max_mm_s=v_max_mm_s, thorough=False)
+    return film_figures(infl @ (1.0 / v), area, target, tol)["within_tolerance_area_fraction"]
+
+
+def fit_stroke_speeds(part: Part, rasters: tuple[PatchRaster, ...], scene: Scene, tree=None, reach=None,
+                      helper: Helper | None = None, refs: tuple = ()) -> tuple[tuple[PatchRaster, ...], SpeedFit]:
+    """The chosen rasters with each stroke's speed fitted to the film target over every painted face
+    (opl.planning.film_model.fit_speeds, strokes that do more harm than good dropped). Before that, the strokes
+    that paint a strip on their own (the one stroke of a patch, corner strokes) and each raster's outermost
+    lines (the planning's tilt_search_lines on each side) try the tilts of TILTS_RAD about their travel
+    axis, one stroke after the other, each keeping the tilt (clear of the part,
+    reachable where `reach` is given) with the best predicted film after a quick speed fit (gain over
+    TILT_GAIN): where to aim a narrow strip's overspray is a film question, not a geometric one."""
+    p = scene.planning
+    strokes = [s for r in rasters for s in r.best.strokes]
+    faces = fit_faces(part)
+    pts, nrm, area = part.face_centers_mm[faces], part.face_normals[faces], part.face_areas_mm2[faces]
+    if helper is None or not refs:
+        helper, refs = Helper(), (part, tree, reach)
+    columns = helper.map(_influence_column, strokes, scene.gun, pts, nrm, refs[0])  # one per stroke
+    infl = np.column_stack(columns) if columns else np.zeros((len(pts), 0))
+    v0 = np.array([s.speed_mm_s for s in strokes])
+    target, tol = scene.coating.target_mm, scene.coating.tolerance
+    if tree is not None:
+        strokes, infl = _refine_tilts(strokes, infl, rasters, part, tree, reach, scene, area, helper, refs)
+    helper.idle()  # the final fit and the sequencing are this process's alone
+    v = fit_speeds(infl, area, target, v0, tol, v_max_mm_s=p.v_max_mm_s, drop=True)
+    before = film_figures(infl @ (1.0 / v0), area, target, tol)
+    film = infl @ np.where(np.isfinite(v), 1.0 / v, 0.0)
+    after = film_figures(film, area, target, tol)
+    out, speeds, dropped, k = [], {}, [], 0
+    for r in rasters:
+        new = []
+        for i in range(len(r.best.strokes)):
+            s = strokes[k]
+            if np.isfinite(v[k]):
+                new.append(replace(s, speed_mm_s=float(v[k])))
+                speeds[(r.patch.index, len(new) - 1)] = float(v[k])
+            else:
+                dropped.append((r.patch.index, i))
+            k += 1
+        if not new:  # every stroke of the patch dropped: its neighbours' overspray paints it
+            continue
+        out.append(with_strokes(r, new, p.approach_mm))
+    return tuple(out), SpeedFit(speeds, before, after, film, tuple(dropped))
