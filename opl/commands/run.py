@@ -48,8 +48,10 @@ def summary_lines(report: dict, out_dir: Path, whole_run_s: float | None = None)
                   f"transfer efficiency {pct(paint['transfer_efficiency'])}"),
         ("tracking error", f"max {report['tracking_error']['max_mm']:.3f} mm, rms {report['tracking_error']['rms_mm']:.3f} mm"),
         ("joint limits used", f"velocity {pct(report['joints']['max_velocity_fraction'])}, "
-                              f"acceleration {pct(report['joints']['max_acceleration_fraction'])}"),
+                              f"acceleration {pct(report['joints']['max_acceleration_fraction'])}"
+                              + _samples_over(report["joints"].get("sampled"))),
         ("unreachable strokes", str(len(report["unreachable_strokes"]))),
+        ("skipped strokes", str(len(report.get("skipped_strokes", ())))),
         ("slowed strokes", str(len(report["speed_shortfalls"]))),
         ("collisions", _collision_line(report["collisions"])),
         ("wall time", f"{report['timing_s']['total']:.1f} s plan to film ({report['timing_s']['cycle_to_wall_ratio']}x "
@@ -60,6 +62,14 @@ def summary_lines(report: dict, out_dir: Path, whole_run_s: float | None = None)
     ]
     width = max(len(k) for k, _ in rows)
     return [f"  {k:<{width}}  {v}" for k, v in rows]
+
+
+def _samples_over(sampled: dict | None) -> str:
+    """What the check on the trajectory's own samples found (finite differences)."""
+    if sampled is None:
+        return ""
+    over = sampled["samples_over_velocity_limit"] + sampled["samples_over_acceleration_limit"]
+    return "; on the samples: " + ("none over" if over == 0 else f"{over} OVER THE LIMITS")
 
 
 def run(args) -> int:
@@ -94,6 +104,8 @@ def run(args) -> int:
     print("\n".join(summary_lines(report, out_dir, time.perf_counter() - STARTED_S)))
     for u in report["unreachable_strokes"][:10]:
         print(f"  unreachable: {u['reason']}", file=sys.stderr)
+    for u in report["skipped_strokes"][:10]:
+        print(f"  skipped: {u['reason']}", file=sys.stderr)
     if args.spawn and "recording.rrd" in written:
         from opl.commands.view import viewer_command
         import subprocess

@@ -48,13 +48,24 @@ def covered_face_mask(result) -> np.ndarray:
 
 
 def joint_section(robot, trajectory) -> dict:
+    """The joint limits used: from the timed velocities and accelerations, and checked independently on
+    the samples themselves (`opl.robot.limits`: finite differences, as a controller runs them)."""
+    from opl.robot.limits import check_limits
+
     vel = np.abs(trajectory.qd).max(axis=0) / robot.velocity_rad_s
     acc = np.abs(trajectory.qdd).max(axis=0) / robot.acceleration_rad_s2
+    check = check_limits(robot, trajectory.time_s, trajectory.q)
     return {
         "max_velocity_fraction": _f(vel.max()),
         "max_acceleration_fraction": _f(acc.max()),
         "velocity_fraction_per_joint": [_f(v) for v in vel],
         "acceleration_fraction_per_joint": [_f(a) for a in acc],
+        "sampled": {
+            "max_velocity_fraction": _f(check.velocity_fraction.max()),
+            "max_acceleration_fraction": _f(check.acceleration_fraction.max()),
+            "samples_over_velocity_limit": int(check.velocity_over.sum()),
+            "samples_over_acceleration_limit": int(check.acceleration_over.sum()),
+        },
     }
 
 
@@ -135,6 +146,10 @@ def build_report(result) -> dict:
         "unreachable_strokes": [
             {"patch": int(u.patch), "stroke": int(u.stroke), "reason": u.message}
             for u in result.joint_path.unreachable_strokes
+        ],
+        "skipped_strokes": [
+            {"patch": int(s.patch), "stroke": int(s.stroke), "length_mm": _f(s.length_mm), "reason": s.message}
+            for s in traj.skipped
         ],
         "speed_shortfalls": [
             {"patch": int(s.patch), "stroke": int(s.stroke), "start_mm": _f(s.start_mm), "end_mm": _f(s.end_mm),

@@ -13,7 +13,7 @@ resampled trajectory stays inside the true limits.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import sys
 import types
@@ -95,7 +95,11 @@ class _StrokeTiming:
         """q, qd, qdd (m, 6) at times t (m,) from the stroke's start."""
         t = np.clip(np.asarray(t, dtype=float), 0.0, self.t[-1])
         i = np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, len(self.sdd) - 1)
-        dt = t - self.t[i]
+        return self.evaluate_in(i, t - self.t[i])
+
+    def evaluate_in(self, i: np.ndarray, dt: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """q, qd, qdd (m, 6) at dt (m,) s into grid intervals i (m,), with each interval's own s_ddot (at a
+        grid point, where s_ddot jumps, the interval before and the one after tell the two sides)."""
         u = self.sdd[i]
         s = np.minimum(self.s[i] + self.sd[i] * dt + 0.5 * u * dt * dt, self.s[-1])
         sd = self.sd[i] + u * dt
@@ -117,15 +121,65 @@ def _stroke_path(seg: SegmentJoints) -> toppra.SplineInterpolator:
     return toppra.SplineInterpolator(s, seg.q[keep], bc_type="not-a-knot" if len(s) > 3 else "natural")
 
 
+#: Where a timed stroke's joint velocity and acceleration are checked: this many points in every grid
+#: interval (toppra keeps the limits at its grid points only, and the path bends between them).
+CHECK_POINTS = 8
+#: Rounds of halving the grid intervals where the check finds a limit broken, before the stroke is slowed.
+REFINE_ROUNDS = 6
+
+
 def time_stroke(robot: RobotModel, seg: SegmentJoints, start_fraction: float = 1.0,
                 end_fraction: float = 1.0) -> _StrokeTiming:
     """Time one stroke at its commanded speed, slower only where the joint limits require it.
 
     start_fraction/end_fraction: the largest speed to enter/leave with, as a fraction of the commanded
     speed (0: from/to rest); the stroke enters and leaves as fast as that and the limits allow.
+    The result keeps the limits everywhere along the stroke, not only at toppra's grid points: where the
+    timed path breaks one between grid points (`limit_ratios`), the grid there is refined and the stroke
+    timed again; what is still over after REFINE_ROUNDS is slowed as a whole (`slowed`), which scales joint
+    velocity with the speed and acceleration with its square.
     """
     path = _stroke_path(seg)
-    s = path.ss_waypoints
+    grid = path.ss_waypoints
+    st = _toppra(robot, seg, path, grid, start_fraction, end_fraction)
+    for _ in range(REFINE_ROUNDS):
+        vr, ar = limit_ratios(robot, st)
+        over = np.maximum(vr, ar) > 1.0
+        if not over.any():
+            return st
+        # halve the intervals over the limit and their neighbours (the peak may move as the grid changes)
+        near = over | np.r_[over[1:], False] | np.r_[False, over[:-1]]
+        grid = np.sort(np.concatenate([grid, 0.5 * (grid[:-1] + grid[1:])[near]]))
+        st = _toppra(robot, seg, path, grid, start_fraction, end_fraction)
+    vr, ar = limit_ratios(robot, st)
+    worst_v, worst_a = float(vr.max()), float(ar.max())
+    if worst_v <= 1.0 and worst_a <= 1.0:
+        return st
+    return slowed(st, (1.0 - 1e-9) * min(1.0 / worst_v, 1.0 / math.sqrt(worst_a)))
+
+
+def limit_ratios(robot: RobotModel, st: _StrokeTiming) -> tuple[np.ndarray, np.ndarray]:
+    """The largest joint velocity and acceleration over the robot's limits (the true ones, not the timing
+    fraction) in each grid interval of a timed stroke, at CHECK_POINTS points and both ends of each: (N-1,)
+    each."""
+    n = len(st.sdd)
+    frac = np.linspace(0.0, 1.0, CHECK_POINTS + 1)
+    i = np.repeat(np.arange(n), len(frac))
+    dt = (np.diff(st.t)[:, None] * frac[None, :]).ravel()
+    _, qd, qdd = st.evaluate_in(i, dt)
+    vr = (np.abs(qd) / robot.velocity_rad_s).max(axis=1).reshape(n, -1).max(axis=1)
+    ar = (np.abs(qdd) / robot.acceleration_rad_s2).max(axis=1).reshape(n, -1).max(axis=1)
+    return vr, ar
+
+
+def slowed(st: _StrokeTiming, k: float) -> _StrokeTiming:
+    """The stroke timed k (0 < k <= 1) times as fast along the same path: s_dot x k, s_ddot x k^2."""
+    return replace(st, sd=st.sd * k, sdd=st.sdd * (k * k), t=st.t / k)
+
+
+def _toppra(robot: RobotModel, seg: SegmentJoints, path, s: np.ndarray, start_fraction: float,
+            end_fraction: float) -> _StrokeTiming:
+    """toppra's time-optimal timing of the stroke's path within the limits at the grid points s."""
     vlim = robot.velocity_rad_s * TIMING_LIMIT_FRACTION
     alim = robot.acceleration_rad_s2 * TIMING_LIMIT_FRACTION
     constraints = [

@@ -30,12 +30,12 @@ import math
 import numpy as np
 
 from opl.errors import ConfigError, TimingError
-from opl.robot.gun_off import GunOffMove, _clear_moves, _open_checker, _program
+from opl.robot.gun_off import GunOffMove, _clear_moves, _Gap, _open_checker, _program
 from opl.robot.joint_path import JointPath
 from opl.robot.model import CLEARANCE_MARGIN_MM, RobotModel
 from opl.robot.moves import Chain, chain_moves, rest
 from opl.robot.stroke_timing import _shortfalls, time_stroke
-from opl.robot.trajectory import JointTrajectory, _sample
+from opl.robot.trajectory import JointTrajectory, SkippedStroke, _sample
 
 DEFAULT_SAMPLE_RATE_HZ = 250.0
 
@@ -56,7 +56,9 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
     (opl.robot.moves). With `part_mesh` (trimesh-like, world mm) each gun-off move is checked against
     it and the floor (`floor`, default: with a part) at CLEARANCE_CHECK_RATE_HZ (opl.robot.gun_off); a
     move with a link within `margin_mm` is re-planned along RETRY_ROUTES and the route with the fewest
-    contacts kept (JointTrajectory.moves says which, and what remains). Raises TimingError if a piece cannot be timed.
+    contacts kept (JointTrajectory.moves says which, and what remains). A stroke that cannot be timed is
+    left out (JointTrajectory.skipped) and the arm passes its ends with the gun off; raises TimingError
+    only if no gun-off move can join what remains.
     helper: an opl.workers.Helper that checks a share of the moves (the trajectory is the same without).
     """
     if not (math.isfinite(sample_rate_hz) and sample_rate_hz > 0):
@@ -87,7 +89,19 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
     moving = {k: [1.0, 1.0] for k in range(len(strokes))}
     if strokes and target_end is None:
         moving[len(strokes) - 1][1] = 0.0
-    timed = {k: time_stroke(robot, strokes[k], *moving[k]) for k in range(len(strokes))}
+    timed, skipped = {}, []
+    for k in range(len(strokes)):
+        try:
+            timed[k] = time_stroke(robot, strokes[k], *moving[k])
+        except TimingError as exc:  # one stroke that cannot be timed never ends the run: it is left out
+            seg = strokes[k]
+            skipped.append(SkippedStroke(seg.patch, seg.stroke, float(seg.arc_mm[-1]),
+                                         str(exc).split(": ", 1)[-1]))
+    if skipped:
+        strokes, gaps, timed, moving = _without(strokes, gaps, timed, moving)
+        if strokes and target_end is None and moving[len(strokes) - 1][1] > 0.0:  # the program ends at rest
+            moving[len(strokes) - 1][1] = 0.0
+            timed[len(strokes) - 1] = time_stroke(robot, strokes[-1], *moving[len(strokes) - 1])
 
     def ends(g: int):
         gap = gaps[g]
@@ -150,4 +164,27 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
             pieces.append((timed[gap.after], seg.gun_on, seg.patch if seg.gun_on else -1))
             clock += timed[gap.after].duration_s
     shortfalls = tuple(sf for k in range(len(strokes)) for sf in _shortfalls(robot, timed[k]))
-    return _sample(robot, pieces, q_start, sample_rate_hz, shortfalls, tuple(reports))
+    return _sample(robot, pieces, q_start, sample_rate_hz, shortfalls, tuple(reports), skipped)
+
+
+def _without(strokes: list, gaps: list, timed: dict, moving: dict):
+    """The program less the strokes that have no timing: the gaps on either side of each become one,
+    through the stroke's first and last poses with the gun off. Returns (strokes, gaps, timed, moving),
+    re-indexed."""
+    keep = [k for k in range(len(strokes)) if k in timed]
+    new_index = {k: i for i, k in enumerate(keep)}
+    merged: list[_Gap] = []
+    for gap in gaps:
+        if merged and gap.before is not None and gap.before not in timed:
+            seg = strokes[gap.before]
+            ends = [(np.asarray(seg.q[j], dtype=float), seg.positions_mm[j], seg.rotations[j], seg.segment_index)
+                    for j in (0, -1)]
+            merged[-1].vias += ends + gap.vias
+            merged[-1].after = gap.after
+        else:
+            merged.append(_Gap(list(gap.vias), gap.before, gap.after))
+    for gap in merged:
+        gap.before = None if gap.before is None else new_index[gap.before]
+        gap.after = None if gap.after is None or gap.after not in timed else new_index[gap.after]
+    return ([strokes[k] for k in keep], merged, {new_index[k]: timed[k] for k in keep},
+            {new_index[k]: moving[k] for k in keep})

@@ -45,6 +45,20 @@ class SpeedShortfall:
 
 
 @dataclass(frozen=True)
+class SkippedStroke:
+    """A stroke the timing could not run, left out of the program (the run goes on without it)."""
+
+    patch: int
+    stroke: int
+    length_mm: float
+    reason: str
+
+    @property
+    def message(self) -> str:
+        return f"stroke {self.stroke} of patch {self.patch} ({self.length_mm:.0f} mm) skipped: {self.reason}"
+
+
+@dataclass(frozen=True)
 class JointTrajectory:
     """The whole robot program, sampled in time.
 
@@ -52,6 +66,7 @@ class JointTrajectory:
     (n, 6) rad, rad/s, rad/s^2; gun_on (n,) bool; patch (n,) int, -1 where the gun is off;
     tcp_position_mm (n, 3) and tcp_rotation (n, 3, 3): the tcp pose in the world frame (mm).
     shortfalls: strokes slowed below their commanded speed. sample_rate_hz: nan if not uniform.
+    skipped: strokes left out (`SkippedStroke`): the arm passes their ends with the gun off.
     """
 
     time_s: np.ndarray
@@ -65,6 +80,7 @@ class JointTrajectory:
     shortfalls: tuple[SpeedShortfall, ...] = ()
     sample_rate_hz: float = math.nan
     moves: tuple = ()  # GunOffMove per gun-off stretch, in program order (empty when read from a CSV)
+    skipped: tuple = ()  # SkippedStroke per stroke left out of the program because it could not be timed
 
     def __post_init__(self) -> None:
         t = np.asarray(self.time_s, dtype=float)
@@ -102,7 +118,7 @@ def canonical_quaternions(rotations: np.ndarray) -> np.ndarray:
     return np.where(quat[:, 3:4] < 0, -quat, quat)
 
 
-def _sample(robot: RobotModel, pieces: list, q_start, rate: float, shortfalls, moves=()) -> JointTrajectory:
+def _sample(robot: RobotModel, pieces: list, q_start, rate: float, shortfalls, moves=(), skipped=()) -> JointTrajectory:
     durations = np.array([p[0].duration_s for p in pieces])
     starts = np.concatenate([[0.0], np.cumsum(durations)])
     total = float(starts[-1])
@@ -127,4 +143,5 @@ def _sample(robot: RobotModel, pieces: list, q_start, rate: float, shortfalls, m
     poses = forward_kinematics(robot, q)
     return JointTrajectory(time_s=t, q=q, qd=qd, qdd=qdd, gun_on=gun, patch=patch,
                            tcp_position_mm=poses[:, :3, 3], tcp_rotation=poses[:, :3, :3],
-                           shortfalls=shortfalls, sample_rate_hz=rate, moves=moves)
+                           shortfalls=shortfalls, sample_rate_hz=rate, moves=moves,
+                           skipped=tuple(skipped))

@@ -53,6 +53,26 @@ def test_report_has_the_promised_fields_and_balances_paint(small_run):
     assert r["thickness"]["within_tolerance_area_fraction"] > 0.9
     assert r["joints"]["max_velocity_fraction"] <= 1.0 and r["joints"]["max_acceleration_fraction"] <= 1.0
     assert r["cycle_time_s"] > r["gun_on_time_s"] > 0
+    assert r["skipped_strokes"] == []
+
+
+def test_trajectory_csv_keeps_every_limit_at_every_sample(small_run):
+    """Independent of the timing's own figures: finite differences of the written 4 ms samples, within
+    each joint's velocity and acceleration limit x (1 + 1e-6), and the report's `sampled` figures agree."""
+    from opl.robot.model import irb52
+
+    robot = irb52()
+    traj = np.array(read_rows(small_run / "trajectory.csv")[1:], dtype=float)
+    t, q = traj[:, 0], traj[:, 1:7]
+    v = np.diff(q, axis=0) / np.diff(t)[:, None]
+    a = (q[2:] - 2.0 * q[1:-1] + q[:-2]) / (np.diff(t)[1:, None] ** 2)  # uniform 4 ms steps
+    np.testing.assert_allclose(np.diff(t), 0.004, atol=1e-9)
+    assert np.all(np.abs(v) <= robot.velocity_rad_s * (1 + 1e-6))
+    assert np.all(np.abs(a) <= robot.acceleration_rad_s2 * (1 + 1e-6))
+    sampled = json.loads((small_run / "report.json").read_text())["joints"]["sampled"]
+    assert sampled["samples_over_velocity_limit"] == sampled["samples_over_acceleration_limit"] == 0
+    assert sampled["max_acceleration_fraction"] == pytest.approx((np.abs(a) / robot.acceleration_rad_s2).max(),
+                                                                 rel=1e-6)
 
 
 def test_recording_has_entities_and_frames(small_run):

@@ -138,3 +138,89 @@ def test_two_patches_with_a_transition(robot, panel):
     assert np.all(np.abs(tr.qd) <= robot.velocity_rad_s * (1 + TOL))
     assert np.all(np.abs(tr.qdd) <= robot.acceleration_rad_s2 * (1 + TOL))
     assert np.all(tr.q >= robot.lower_rad - TOL) and np.all(tr.q <= robot.upper_rad + TOL)
+
+
+def _wobbly(toolpath, step_deg: float):
+    """The tool path with every stroke's gun turned about its spray axis by +-step_deg at alternate samples:
+    a joint path with a kink at every sample, as a jittery surface normal gives."""
+    from dataclasses import replace
+
+    from scipy.spatial.transform import Rotation
+
+    segs = []
+    for seg in toolpath.segments:
+        if seg.kind == "stroke":
+            sign = np.where(np.arange(len(seg.positions_mm)) % 2 == 0, 1.0, -1.0)
+            turn = Rotation.from_rotvec(np.radians(step_deg) * sign[:, None] * [0.0, 0.0, 1.0]).as_matrix()
+            seg = replace(seg, rotations=seg.rotations @ turn)
+        segs.append(seg)
+    return replace(toolpath, segments=tuple(segs))
+
+
+def test_a_kinked_stroke_keeps_every_limit_between_toppras_grid_points(robot, panel):
+    """Finite differences of the 4 ms samples within the limits x (1 + 1e-6), where toppra timing the
+    stroke on its own samples alone breaks them between its grid points."""
+    from opl.robot.limits import LIMIT_SLACK, check_limits
+    from opl.robot.stroke_timing import _stroke_path, _toppra, limit_ratios
+
+    tp = _wobbly(raster_toolpath([dict(panel, height_mm=100.0)], step_mm=8.0), 3.0)
+    jp = solve_toolpath(robot, tp)
+    stroke = next(s for s in jp.segments if s.kind == "stroke")
+    path = _stroke_path(stroke)
+    plain = _toppra(robot, stroke, path, path.ss_waypoints, 1.0, 1.0)
+    assert max(r.max() for r in limit_ratios(robot, plain)) > 1.05  # the case the refinement is for
+    tr = time_joint_path(robot, jp)
+    check = check_limits(robot, tr.time_s, tr.q)
+    assert check.ok, (check.velocity_fraction, check.acceleration_fraction)
+    assert LIMIT_SLACK == 1e-6 and check.acceleration_fraction.max() <= 1.0 + 1e-6
+
+
+def test_limit_check_counts_samples_over_and_places_the_worst(robot):
+    t = np.arange(0.0, 1.0, 0.004)
+    q = np.zeros((len(t), 6))
+    a = 1.5 * robot.acceleration_rad_s2[3]  # j4 accelerates at 1.5x its limit over 0.2-0.4 s
+    w = np.clip(t - 0.2, 0.0, 0.2)
+    q[:, 3] = 0.5 * a * w ** 2 + a * 0.2 * np.clip(t - 0.4, 0.0, None)
+    from opl.robot.limits import check_limits
+
+    check = check_limits(robot, t, q)
+    assert not check.ok and check.acceleration_over[3] > 0 and check.acceleration_over.sum() == check.acceleration_over[3]
+    assert check.acceleration_fraction[3] == pytest.approx(1.5, rel=1e-6)
+    assert 0.2 <= check.worst_acceleration_time_s <= 0.4
+    assert check_limits(robot, t, np.zeros((len(t), 6))).ok
+
+
+def test_a_stroke_that_cannot_be_timed_is_skipped_and_the_program_goes_on(robot, panel, monkeypatch):
+    """The middle stroke of three fails in toppra: the program runs the other two, passes the skipped one's
+    ends with the gun off, and says which it skipped."""
+    import opl.robot.stroke_timing as stroke_timing
+    import opl.robot.timing as timing
+    from opl.errors import TimingError
+    from opl.robot.limits import check_limits
+
+    jp = solve_toolpath(robot, raster_toolpath([dict(panel, height_mm=200.0)]))
+    strokes = [s for s in jp.segments if s.kind == "stroke"]
+    assert len(strokes) == 3
+    bad = strokes[1].segment_index
+    real = stroke_timing.time_stroke
+
+    def failing(robot_, seg, *args):
+        if seg.segment_index == bad:
+            raise TimingError(f"stroke {seg.stroke} of patch {seg.patch}: no feasible speed along the stroke")
+        return real(robot_, seg, *args)
+
+    monkeypatch.setattr(timing, "time_stroke", failing)
+    tr = time_joint_path(robot, jp)
+    assert [(s.patch, s.stroke, s.reason) for s in tr.skipped] == [
+        (strokes[1].patch, strokes[1].stroke, "no feasible speed along the stroke")]
+    assert tr.skipped[0].message.startswith(f"stroke {strokes[1].stroke} of patch {strokes[1].patch} (")
+    # two gun-on stretches, each as long as its stroke; the program still starts and ends at home at rest
+    on = tr.gun_on.astype(int)
+    assert np.count_nonzero(np.diff(on) == 1) == 2
+    np.testing.assert_allclose(tr.q[[0, -1]], [robot.home_q_rad, robot.home_q_rad], atol=1e-9)
+    np.testing.assert_allclose(tr.qd[[0, -1]], 0.0, atol=1e-9)
+    assert check_limits(robot, tr.time_s, tr.q).ok
+    # the arm passes the skipped stroke's start and end poses, gun off
+    for q_end in strokes[1].q[[0, -1]]:
+        near = np.linalg.norm(tr.q - q_end, axis=1).min()
+        assert near < 0.02
