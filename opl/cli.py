@@ -45,7 +45,7 @@ _keep_freed_memory()
 
 from opl.errors import OplError  # noqa: E402
 
-COMMANDS = ("spacing", "plan", "run", "play", "view", "corner")
+COMMANDS = ("scene", "spacing", "plan", "run", "play", "view", "corner")
 
 
 class _Parser(argparse.ArgumentParser):

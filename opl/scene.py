@@ -62,16 +62,19 @@ class PartSpec:
 
     mesh_path: absolute path. units: "mm" or "m" (the mesh file's length unit). scale: extra factor.
     Placement: world = R(rotation_rad, extrinsic x-y-z) @ (mesh * unit * scale) + position_mm.
-    drop_degenerate_faces: drop zero-area faces instead of rejecting the mesh.
+    position_mm None: "auto", to be chosen for the robot (`opl.planning.placement.place_part`), which
+    sets it and keeps auto_position True. drop_degenerate_faces: drop zero-area faces instead of
+    rejecting the mesh.
     """
 
     mesh_path: Path
     units: str = "mm"
     scale: float = 1.0
-    position_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    position_mm: tuple[float, float, float] | None = (0.0, 0.0, 0.0)
     rotation_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
     paint: PaintSpec = field(default_factory=PaintSpec)
     drop_degenerate_faces: bool = False
+    auto_position: bool = False
 
     @property
     def unit_mm(self) -> float:
@@ -364,11 +367,14 @@ def _parse_part(t: _Table, base_dir: Path) -> PartSpec:
         raise t.fail("mesh", f"has an unsupported format (want one of {', '.join(MESH_SUFFIXES)})")
     if not path.is_absolute():
         path = (base_dir / path).resolve()
+    # "auto" (the default): in front of the robot, where it reaches the most of the faces to paint
+    auto = not t.has("position_mm") or t.data["position_mm"] == "auto"
     spec = PartSpec(
         mesh_path=path,
         units=t.string("units", "mm", choices=tuple(UNITS_MM)),
         scale=t.finite("scale", 1.0, lo=0.0, lo_open=True),
-        position_mm=t.vector("position_mm", (0.0, 0.0, 0.0)),
+        position_mm=None if auto else t.vector("position_mm"),
+        auto_position=auto,
         rotation_rad=tuple(math.radians(a) for a in t.vector("rotation_deg", (0.0, 0.0, 0.0))),
         paint=_parse_paint(t.table("paint")),
         drop_degenerate_faces=t.boolean("drop_degenerate_faces", False),
@@ -563,11 +569,18 @@ def parse_scene(data: dict, source: str = "scene.toml", base_dir: Path | str = "
 def load_scene(path: str | Path) -> Scene:
     """Read and validate a scene file (the only function here that touches the disk)."""
     path = Path(path)
+    if path.suffix.lower() in MESH_SUFFIXES + (".step", ".stp", ".iges", ".igs"):
+        raise ConfigError(f"{path}: a mesh, not a scene file: `opl scene new {path}` writes a scene for it "
+                          f"({path.with_suffix('.toml').name}), which `opl run` takes")
     try:
         with open(path, "rb") as fh:
             data = tomllib.load(fh)
     except FileNotFoundError:
         raise ConfigError(f"{path}: scene file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: a folder, not a scene file") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path.name}: not a scene file (binary, not TOML text)") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path.name}: not valid TOML ({exc})") from None
     return parse_scene(data, source=path.name, base_dir=path.resolve().parent)

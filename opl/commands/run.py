@@ -50,6 +50,7 @@ def summary_lines(report: dict, out_dir: Path, whole_run_s: float | None = None)
         ("joint limits used", f"velocity {pct(report['joints']['max_velocity_fraction'])}, "
                               f"acceleration {pct(report['joints']['max_acceleration_fraction'])}"
                               + _samples_over(report["joints"].get("sampled"))),
+        ("part placed", _placement_line(report.get("placement"))),
         ("unreachable strokes", str(len(report["unreachable_strokes"]))),
         ("skipped strokes", str(len(report.get("skipped_strokes", ())))),
         ("slowed strokes", str(len(report["speed_shortfalls"]))),
@@ -62,6 +63,16 @@ def summary_lines(report: dict, out_dir: Path, whole_run_s: float | None = None)
     ]
     width = max(len(k) for k, _ in rows)
     return [f"  {k:<{width}}  {v}" for k, v in rows]
+
+
+def _placement_line(placement: dict | None) -> str:
+    if placement is None:
+        return "-"
+    x, y, z = placement["position_mm"]
+    rx, ry, rz = placement["rotation_deg"]
+    how = (f"auto: {placement['reachable_area_fraction']:.0%} of the faces to paint in reach"
+           if placement["auto"] else "as given")
+    return f"at [{x:.0f}, {y:.0f}, {z:.0f}] mm, turned [{rx:.0f}, {ry:.0f}, {rz:.0f}] deg ({how})"
 
 
 def _samples_over(sampled: dict | None) -> str:

@@ -154,6 +154,9 @@ def _check_raw(raw: RawMesh, spec: PartSpec, source: str) -> RawMesh:
 
 def place_vertices(vertices: np.ndarray, spec: PartSpec) -> np.ndarray:
     """File units -> world mm: scale, rotate (extrinsic x-y-z, rad), translate."""
+    if spec.position_mm is None:
+        raise ConfigError(f"{spec.mesh_path.name}: [part] position_mm = \"auto\" is chosen for the robot "
+                          "first (opl.planning.placement.place_part)")
     rot = Rotation.from_euler("xyz", spec.rotation_rad)
     return rot.apply(np.asarray(vertices, dtype=float) * (spec.unit_mm * spec.scale)) + np.asarray(spec.position_mm)
 

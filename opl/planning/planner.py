@@ -50,12 +50,14 @@ from opl.planning.assemble import Clearance, build_toolpath
 from opl.planning.corners import with_corner_strokes
 from opl.planning.edges import EdgePlan, with_edge_strokes
 from opl.planning.patch_geometry import surface_tree
+from opl.planning.placement import Placement, check_clear_at_home, place_part
 from opl.planning.raster import plan_patch
 from opl.planning.reach import ReachFix, reachable_rasters, robot_reach
 from opl.planning.segmentation import Patch, PatchCountChoice, SegmentationParams, choose_patch_count, segment
 from opl.planning.sequencing import Sequence, sequence_patches
 from opl.planning.speed_fit import SpeedFit, fit_stroke_speeds
 from opl.planning.strokes import Candidate, PatchRaster, RasterOptions
+from opl.robot.model import robot_for
 from opl.scene import Scene
 from opl.toolpath import ToolPath
 from opl.workers import Helper
@@ -89,6 +91,7 @@ class Plan:
     speed_fit: SpeedFit | None = None
     reach_fixes: tuple = ()
     edges: tuple = ()
+    placement: Placement | None = None
 
     @property
     def chosen(self) -> tuple[Candidate, ...]:
@@ -216,8 +219,14 @@ def plan(scene: Scene, part: Part | None = None, *, transition_cost=None, helper
     timings: dict[str, float] = {}
     helper = Helper() if helper is None else helper
     p = scene.planning
+    placement = None
     with _stage("part", timings):
-        part = load_part(scene) if part is None else part
+        if part is None:
+            robot = robot_for(scene)
+            scene, placement = place_part(scene, robot)
+            part = load_part(scene)
+            if placement is None:
+                check_clear_at_home(scene, robot, part.mesh)
     # the helper optimises the spacing, then builds its own tree and ray scene of the part, while this
     # process segments the part and builds its tree
     spacing_task = helper.submit(optimise_spacing, scene.gun, scene.coating.target_mm, p.spacing_method,
@@ -296,4 +305,4 @@ def plan(scene: Scene, part: Part | None = None, *, transition_cost=None, helper
         clearance = Clearance(tree, tree_pts, tree_normals, p.approach_mm, p.min_nozzle_z_mm)
         toolpath = build_toolpath(by_patch, sequence, p.home_mm, p.approach_mm, meta, clearance)
     return Plan(scene, part, patches, count, labels, spacing, rasters, sequence, cost_kind, toolpath, timings,
-                tuple(skipped), speed_fit, reach_fixes, edge_plans)
+                tuple(skipped), speed_fit, reach_fixes, edge_plans, placement)

@@ -47,6 +47,18 @@ def covered_face_mask(result) -> np.ndarray:
     return plan.part.paint_mask & np.isin(plan.labels, sprayed)
 
 
+def placement_section(scene, placement) -> dict:
+    """Where the part is: its position and turn, and whether OPL chose them (`[part] position_mm = "auto"`)."""
+    section = {
+        "position_mm": [_f(v) for v in scene.part.position_mm],
+        "rotation_deg": [_f(math.degrees(a)) for a in scene.part.rotation_rad],
+        "auto": placement is not None,
+    }
+    if placement is not None:
+        section["reachable_area_fraction"] = _f(placement.reachable_fraction)
+    return section
+
+
 def joint_section(robot, trajectory) -> dict:
     """The joint limits used: from the timed velocities and accelerations, and checked independently on
     the samples themselves (`opl.robot.limits`: finite differences, as a controller runs them)."""
@@ -142,6 +154,7 @@ def build_report(result) -> dict:
             "turn_length_mm": _f(lengths.get("turn", 0.0)),
         },
         "tracking_error": _tracking_section(log),
+        "placement": placement_section(result.scene, result.placement),
         "joints": joint_section(result.robot, traj),
         "unreachable_strokes": [
             {"patch": int(u.patch), "stroke": int(u.stroke), "reason": u.message}
@@ -229,6 +242,7 @@ def build_replay_report(result, csv_path: str) -> dict:
         "thickness": thickness_section(coating, result.part.paint_mask, scene.coating.target_mm,
                                        scene.coating.tolerance),
         "tracking_error": _tracking_section(result.execution),
+        "placement": placement_section(result.scene, result.placement),
         "joints": joint_section(result.robot, traj),
         "collisions": _collision_section(result.collisions),
         "samples": {"count": int(len(coating.thickness_mm)), "max_edge_mm": _f(result.samples.max_edge_mm)},

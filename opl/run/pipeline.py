@@ -52,6 +52,7 @@ class RunResult:
     coating: CoatingMap = field(repr=False)
     film_frames: FilmFrames = field(repr=False)
     clock: StageClock = field(repr=False)
+    placement: object = None  # opl.planning.placement.Placement where the part was placed "auto"
 
     @property
     def replayed(self) -> bool:
@@ -191,6 +192,7 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
         else:
             planned = plan(scene, helper=helper)
         progress(1.0)
+    scene = replace(scene, part=planned.scene.part)  # placed, where its position was "auto"
     mesh = planned.part.mesh
     # the film's samples, while this process solves and times the robot's motion
     on_stage("plan", planned)
@@ -209,7 +211,7 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
                                                                   clock, show_progress, film_frames, helper, on_stage)
     clock.processes = 2 if helper.parallel else 1
     return RunResult(scene, planned.part, planned, robot, joint_path, trajectory, collisions, log, samples, coating,
-                     frames, clock)
+                     frames, clock, planned.placement)
 
 
 def _execute_and_coat(scene: Scene, robot, trajectory, mesh, samples_task, clock: StageClock, show_progress: bool,
@@ -257,11 +259,13 @@ def replay(scene: Scene, trajectory, robot, *, show_progress: bool = True, film_
     """Execute a given JointTrajectory (e.g. a user-edited CSV) on the scene's part and coat it. helper and
     on_stage as for `run_scene` (on_stage gets ("part", Part) and ("execution", ExecutionLog))."""
     from opl.geometry.part import load_part
+    from opl.planning.placement import place_part
 
     on_stage = (lambda name, value: None) if on_stage is None else on_stage
     helper = Helper() if helper is None else helper
     clock = StageClock()
     with stage("part", clock, show_progress) as progress:
+        scene, placement = place_part(scene, robot)  # the run's own placement, where it was "auto"
         part = load_part(scene)
         progress(1.0)
     on_stage("part", part)
@@ -271,4 +275,5 @@ def replay(scene: Scene, trajectory, robot, *, show_progress: bool = True, film_
                                                                   clock, show_progress, film_frames, helper, on_stage,
                                                                   replaying=True)
     clock.processes = 2 if helper.parallel else 1
-    return RunResult(scene, part, None, robot, None, trajectory, collisions, log, samples, coating, frames, clock)
+    return RunResult(scene, part, None, robot, None, trajectory, collisions, log, samples, coating, frames, clock,
+                     placement)
