@@ -110,14 +110,10 @@ class BulletOccluder:
 
         self._p = pybullet
         self._threads = threads
+        from opl.robot.bullet import static_mesh_bodies
+
         self._client = pybullet.connect(pybullet.DIRECT)
-        shape = pybullet.createCollisionShape(
-            pybullet.GEOM_MESH,
-            vertices=(np.asarray(vertices_mm, dtype=float) * 1e-3).tolist(),
-            indices=np.asarray(faces, dtype=int).ravel().tolist(),
-            physicsClientId=self._client,
-        )
-        pybullet.createMultiBody(0, shape, physicsClientId=self._client)
+        static_mesh_bodies(self._client, np.asarray(vertices_mm, dtype=float) * 1e-3, faces)
 
     def blocked(self, origins_mm: np.ndarray, targets_mm: np.ndarray) -> np.ndarray:
         o = np.asarray(origins_mm, dtype=float)

@@ -27,9 +27,35 @@ def _mesh_arrays(part_mesh) -> tuple[np.ndarray, np.ndarray]:
     return vertices * MM, faces.reshape(-1)
 
 
+#: Faces per PyBullet mesh shape: one shape takes a bounded number of vertices and indices (a 210 k-face
+#: chair fails in createCollisionShape), so a larger mesh becomes several static bodies of this many faces
+#: at most, each with only its own vertices.
+MAX_SHAPE_FACES = 100_000
+
+
+def static_mesh_bodies(client: int, vertices_m: np.ndarray, faces: np.ndarray) -> list[int]:
+    """Static concave-mesh bodies for a triangle mesh (vertices in metres), as few as MAX_SHAPE_FACES
+    allows, in face order; their union is the mesh."""
+    vertices_m = np.asarray(vertices_m, dtype=float)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    bodies = []
+    for a in range(0, len(faces), MAX_SHAPE_FACES):
+        chunk = faces[a:a + MAX_SHAPE_FACES]
+        if len(faces) <= MAX_SHAPE_FACES and len(vertices_m) <= MAX_SHAPE_FACES:
+            v, idx = vertices_m, chunk.ravel()
+        else:
+            used, idx = np.unique(chunk.ravel(), return_inverse=True)
+            v = vertices_m[used]
+        shape = pb.createCollisionShape(pb.GEOM_MESH, vertices=v.tolist(), indices=idx.tolist(),
+                                        physicsClientId=client)
+        bodies.append(pb.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape, physicsClientId=client))
+    return bodies
+
+
 class BulletWorld:
     """PyBullet DIRECT client with the robot (fixed base), optional part and floor; use as a context
-    manager. Attributes: client, robot_id, part_id (or None), floor_id (or None), joint_indices (6,),
+    manager. Attributes: client, robot_id, part_ids (the part's bodies: one, or several for a mesh over
+    MAX_SHAPE_FACES), part_id (the first, or None), floor_id (or None), joint_indices (6,),
     link_index {link name: index; base_link -1}, tcp_index."""
 
     def __init__(self, robot: RobotModel, part_mesh=None, floor: bool = False, gravity: bool = True,
@@ -55,13 +81,11 @@ class BulletWorld:
             self.joint_indices = [joint_by_name[n] for n in robot.joint_names]
             self.tcp_index = self.link_index[TCP_LINK]
             self.link_name = {i: n for n, i in self.link_index.items()}
-            self.part_id = None
+            self.part_ids: tuple[int, ...] = ()
             if part_mesh is not None:
                 vertices, indices = _mesh_arrays(part_mesh)
-                shape = pb.createCollisionShape(pb.GEOM_MESH, vertices=vertices.tolist(),
-                                                indices=indices.tolist(), physicsClientId=c)
-                self.part_id = pb.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape,
-                                                  physicsClientId=c)
+                self.part_ids = tuple(static_mesh_bodies(c, vertices, indices.reshape(-1, 3)))
+            self.part_id = self.part_ids[0] if self.part_ids else None
             self.floor_id = None
             if floor:
                 plane = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=c)

@@ -105,8 +105,8 @@ class ClearanceChecker:
         self.world = BulletWorld(robot, part_mesh=part_mesh, floor=floor, gravity=False)
         w = self.world
         self._exempt = {w.link_index[n] for n in FLOOR_EXEMPT_LINKS if n in w.link_index}
-        self._obstacles = [(oid, name) for oid, name in ((w.part_id, "part"), (w.floor_id, "floor"))
-                           if oid is not None]
+        self._obstacles = [(oid, "part") for oid in w.part_ids] + (
+            [(w.floor_id, "floor")] if w.floor_id is not None else [])
         self._last_hit: tuple[int, int] | None = None  # (obstacle body, link) of the last in_contact hit
         self.self_pairs: tuple[tuple[int, int], ...] = self._self_pairs() if self_collision else ()
         links = sorted({i for pair in self.self_pairs for i in pair})
@@ -198,16 +198,18 @@ class ClearanceChecker:
         world.set_q(q)
         # (getClosestPoints computes its own narrow phase after a joint reset)
         out = []
+        best: dict[str, dict[int, tuple]] = {}  # per obstacle (a part in several bodies is one) and link
         for oid, name in self._obstacles:
             pts = pb.getClosestPoints(world.robot_id, oid, self.margin_mm * MM, physicsClientId=world.client)
-            best: dict[int, tuple] = {}
+            near = best.setdefault(name, {})
             for p in pts:
                 link = p[3]
                 if name == "floor" and link in self._exempt:
                     continue
-                if link not in best or p[8] < best[link][8]:
-                    best[link] = p
-            for link, p in sorted(best.items()):
+                if link not in near or p[8] < near[link][8]:
+                    near[link] = p
+        for name, near in best.items():
+            for link, p in sorted(near.items()):
                 out.append(Contact(int(sample), float(time_s), world.link_name.get(link, str(link)), name,
                                    float(p[8]) / MM, np.asarray(p[5]) / MM))
         for a, b in self.near_self_pairs():

@@ -97,3 +97,25 @@ def test_in_contact_agrees_with_the_contact_list(robot, panel_trajectory, rng, r
         want = [bool(checker.contacts(q)) for q in qs]
     assert got == want
     assert 0 < sum(got) < len(got)
+
+
+def test_a_mesh_too_big_for_one_shape_is_split_and_checked_the_same(robot, panel_trajectory, monkeypatch):
+    """A part over MAX_SHAPE_FACES becomes several static bodies (PyBullet refuses one large shape): the
+    contacts are those of the one-body part, each link counted once per obstacle."""
+    import opl.robot.bullet as bullet
+    from opl.robot.bullet import BulletWorld
+
+    tr = panel_trajectory
+    part = trimesh.creation.box(extents=(20.0, 900.0, 700.0))
+    part = trimesh.Trimesh(*trimesh.remesh.subdivide_to_size(part.vertices, part.faces, 40.0))
+    part.apply_translation([1100.0 + 4.0 + 10.0, 0.0, 1200.0])
+    whole = check_collisions(robot, tr.time_s, tr.q, part_mesh=part, floor=False, margin_mm=10.0, stride=25)
+    monkeypatch.setattr(bullet, "MAX_SHAPE_FACES", len(part.faces) // 3 + 1)
+    with BulletWorld(robot, part_mesh=part) as world:
+        assert len(world.part_ids) == 3
+    split = check_collisions(robot, tr.time_s, tr.q, part_mesh=part, floor=False, margin_mm=10.0, stride=25)
+    assert not whole.ok
+    key = lambda c: (c.sample, c.link, c.obstacle)  # noqa: E731
+    assert sorted(map(key, split.contacts)) == sorted(map(key, whole.contacts))
+    for a, b in zip(sorted(split.contacts, key=key), sorted(whole.contacts, key=key)):
+        assert a.distance_mm == pytest.approx(b.distance_mm, abs=1e-6)
