@@ -139,7 +139,8 @@ class Plan:
             "edges": [e.as_dict() for e in self.edges],
             "reach_tilts": [{"patch": f.patch, "stroke": f.stroke,
                              "tilt_deg": None if f.tilt_rad is None else math.degrees(f.tilt_rad),
-                             "pitch_deg": None if f.pitch_rad is None else math.degrees(f.pitch_rad)}
+                             "pitch_deg": None if f.pitch_rad is None else math.degrees(f.pitch_rad),
+                             "dropped": f.dropped}
                             for f in self.reach_fixes],
             "sequence": {
                 "order": self.sequence.order.tolist(),
@@ -274,12 +275,18 @@ def plan(scene: Scene, part: Part | None = None, *, transition_cost=None, helper
             if not rasters:
                 raise PlanningError(f"{scene.source}: no strokes left after the edge strokes")
     reach_fixes: tuple[ReachFix, ...] = ()
-    reach = robot_reach(scene) if p.reach_tilt else None
+    reach = robot_reach(scene, part) if p.reach_tilt else None
     # the helper builds its own robot for the reach tests (a PyBullet client does not pickle)
-    shared_reach = None if reach is None else helper.share_call("plan.reach", robot_reach, scene, here=reach)
+    shared_reach = None if reach is None else helper.share_call("plan.reach", robot_reach, scene, shared_part,
+                                                                here=reach)
     if reach is not None:
         with _stage("reach", timings):
-            rasters, reach_fixes = reachable_rasters(rasters, reach, part, tree, scene, helper, shared_reach)
+            kept, reach_fixes = reachable_rasters(rasters, reach, part, tree, scene, helper, shared_reach)
+            gone = {r.patch.index for r in rasters} - {r.patch.index for r in kept}
+            skipped += [(i, "every stroke would bring the arm into the part") for i in sorted(gone)]
+            rasters = kept
+            if not rasters:
+                raise PlanningError(f"{scene.source}: every stroke would bring the arm into the part")
     speed_fit = None
     if p.speed_fit:
         with _stage("speeds", timings):

@@ -16,30 +16,55 @@ from opl.toolpath import Segment, ToolPath
 from opl.workers import Helper
 
 
-def robot_reach(scene: Scene):
-    """A reach test for strokes from the scene's robot: a callable(stroke) -> bool, true when the
-    robot's IK (opl.robot.joint_path.solve_toolpath) reaches the whole stroke on one branch within the
-    joint limits with the arm clear of itself (opl.robot.collision.SelfClearance); None when the scene
-    names no robot."""
-    if scene.robot.urdf is None:
-        return None
-    from opl.errors import KinematicsError
-    from opl.robot.collision import shared_self_clearance
-    from opl.robot.joint_path import solve_toolpath
-    from opl.robot.model import robot_for
+#: Every this many dense samples of a stroke's joint path the arm is checked against the part (the
+#: samples are at most 10 mm or 5 deg apart), and at its last one.
+CONTACT_STRIDE = 2
 
-    robot = robot_for(scene)
-    arm = shared_self_clearance(robot)
 
-    def reach(stroke: Stroke) -> bool:
+class StrokeReach:
+    """The reach test of a scene's robot: `check(stroke)` is "" when the robot's IK
+    (opl.robot.joint_path.solve_toolpath) reaches the whole stroke on one branch within the joint limits
+    with the arm clear of itself (opl.robot.collision.SelfClearance) and, given the part, with no link
+    within the collision margin of the part (opl.robot.collision.ClearanceChecker) along it; else
+    "unreachable" or "contact". Called, it says whether the check passed."""
+
+    def __init__(self, robot, part_mesh=None):
+        from opl.robot.collision import ClearanceChecker, shared_self_clearance
+
+        self.robot = robot
+        self.arm = shared_self_clearance(robot)
+        self.checker = None if part_mesh is None else ClearanceChecker(robot, part_mesh=part_mesh, floor=False)
+
+    def check(self, stroke: Stroke) -> str:
+        from opl.errors import KinematicsError
+        from opl.robot.joint_path import solve_toolpath
+
         seg = Segment("stroke", stroke.positions_mm, stroke.rotations, stroke.speed_mm_s, True, stroke.patch, 0)
         try:
-            return not solve_toolpath(robot, ToolPath((seg,)), self_clear=arm.clear,
-                                      require_self_clear=True).unreachable
+            jp = solve_toolpath(self.robot, ToolPath((seg,)), self_clear=self.arm.clear, require_self_clear=True)
         except KinematicsError:
-            return False
+            return "unreachable"
+        if jp.unreachable:
+            return "unreachable"
+        if self.checker is not None:
+            q = jp.segments[0].q
+            for k in [*range(0, len(q) - 1, CONTACT_STRIDE), len(q) - 1]:
+                if self.checker.in_contact(q[k]):
+                    return "contact"
+        return ""
 
-    return reach
+    def __call__(self, stroke: Stroke) -> bool:
+        return self.check(stroke) == ""
+
+
+def robot_reach(scene: Scene, part: Part | None = None) -> StrokeReach | None:
+    """The scene's robot's reach test (`StrokeReach`), checked against `part` where given; None when the
+    scene names no robot."""
+    if scene.robot.urdf is None:
+        return None
+    from opl.robot.model import robot_for
+
+    return StrokeReach(robot_for(scene), None if part is None else part.mesh)
 
 
 @dataclass(frozen=True)
@@ -52,10 +77,11 @@ class ReachFix:
     stroke: int
     tilt_rad: float | None
     pitch_rad: float | None = None
+    dropped: bool = False  # reachable only with the arm touching the part: left out of the program
 
 
-def _reaches(stroke: Stroke, reach) -> bool:
-    return bool(reach(stroke))
+def _reaches(stroke: Stroke, reach) -> str:
+    return reach.check(stroke) if hasattr(reach, "check") else ("" if reach(stroke) else "unreachable")
 
 
 def reachable_rasters(rasters: tuple[PatchRaster, ...], reach, part: Part, tree, scene: Scene,
@@ -63,8 +89,10 @@ def reachable_rasters(rasters: tuple[PatchRaster, ...], reach, part: Part, tree,
                       ) -> tuple[tuple[PatchRaster, ...], tuple[ReachFix, ...]]:
     """The chosen rasters with every stroke the robot cannot reach tilted about its travel axis (least
     tilt first, TILTS_RAD) until it is reachable and still clear of the part; the connections between
-    strokes follow. A stroke no tilt makes reachable is kept (the robot stages report it). The strokes
-    as planned are tested first, shared with the helper (shared_reach: its `reach`)."""
+    strokes follow. A stroke no tilt makes reachable is kept (the robot stages report it), except one
+    the arm reaches only through the part: that one is left out (ReachFix.dropped), and a raster left
+    without strokes is left out too. The strokes as planned are tested first, shared with the helper
+    (shared_reach: its `reach`)."""
     p = scene.planning
     if helper is None or shared_reach is None:
         helper, shared_reach = Helper(), reach
@@ -74,8 +102,10 @@ def reachable_rasters(rasters: tuple[PatchRaster, ...], reach, part: Part, tree,
     for r in rasters:
         strokes = list(r.best.strokes)
         changed = False
+        drop = []
         for i, s in enumerate(strokes):
-            if next(reached):
+            why = next(reached)
+            if not why:
                 continue
             fix = pitch = None
             for tilt in TILTS_RAD[1:]:
@@ -89,7 +119,14 @@ def reachable_rasters(rasters: tuple[PatchRaster, ...], reach, part: Part, tree,
                     if stroke_clear(part, tree, cand, scene.standoff_mm, p.min_nozzle_z_mm) and reach(cand):
                         strokes[i], fix, pitch, changed = cand, 0.0, angle, True
                         break
-            fixes.append(ReachFix(r.patch.index, i, fix, pitch))
+            if fix is None and why == "contact":
+                drop.append(i)
+            fixes.append(ReachFix(r.patch.index, i, fix, pitch, dropped=fix is None and why == "contact"))
+        if drop:
+            strokes = [st for i, st in enumerate(strokes) if i not in drop]
+            changed = True
+            if not strokes:
+                continue
         if changed:
             r = with_strokes(r, strokes, p.approach_mm)
         out.append(r)

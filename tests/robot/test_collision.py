@@ -119,3 +119,26 @@ def test_a_mesh_too_big_for_one_shape_is_split_and_checked_the_same(robot, panel
     assert sorted(map(key, split.contacts)) == sorted(map(key, whole.contacts))
     for a, b in zip(sorted(split.contacts, key=key), sorted(whole.contacts, key=key)):
         assert a.distance_mm == pytest.approx(b.distance_mm, abs=1e-6)
+
+
+def test_the_reach_test_tells_a_stroke_through_the_part_from_one_out_of_reach(robot):
+    """`StrokeReach.check`: "" for a stroke clear of the part, "contact" where the arm or gun meets the
+    part along it (the IK reaching it all the same), "unreachable" past the arm's reach."""
+    from opl.planning.reach import StrokeReach
+    from opl.planning.strokes import Stroke
+    from opl.robot.synthetic import panel_raster
+
+    seg = next(s for s in panel_raster((1100.0, 0.0, 1200.0), 400.0, 100.0) if s.kind == "stroke")
+
+    def stroke(shift_x: float = 0.0) -> Stroke:
+        return Stroke(positions_mm=seg.positions_mm + [shift_x, 0.0, 0.0], rotations=seg.rotations,
+                      surface_mm=seg.positions_mm + [shift_x + 200.0, 0.0, 0.0], speed_mm_s=500.0, patch=0, line=0)
+
+    gun_box = trimesh.creation.box(extents=(80.0, 700.0, 300.0))  # around the gun body, behind the nozzle
+    gun_box.apply_translation([1100.0 - 120.0, 0.0, 1200.0])
+    far_wall = trimesh.creation.box(extents=(10.0, 700.0, 300.0))
+    far_wall.apply_translation([1100.0 + 200.0, 0.0, 1200.0])  # the surface the stroke paints
+    assert StrokeReach(robot, far_wall).check(stroke()) == ""
+    assert StrokeReach(robot, gun_box).check(stroke()) == "contact"
+    assert StrokeReach(robot, None).check(stroke()) == ""
+    assert StrokeReach(robot, far_wall).check(stroke(shift_x=2500.0)) == "unreachable"
