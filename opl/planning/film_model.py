@@ -256,14 +256,40 @@ def _fit(influence: np.ndarray, areas_mm2: np.ndarray, target_mm: float, speeds_
     return 1.0 / best
 
 
+#: The planner's film predictions sample the surface with triangles of no edge longer than this fraction
+#: of the footprint's smaller semi-axis (a few across the footprint, over which the film is smooth).
+SAMPLE_EDGE_FRACTION = 0.65
+
+
+def surface_points(part: Part, faces: np.ndarray, gun: GunModel, max_count: int
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where the planner predicts the film over the faces `faces` of the part: (points (m, 3) mm, unit
+    normals (m, 3), areas (m,) mm^2), whatever the triangulation. Where every face is already smaller than
+    SAMPLE_EDGE_FRACTION of the footprint, the faces themselves; else the faces subdivided to that size
+    (`opl.geometry.samples.sample_surface`); every k-th of more than max_count. So a wall of two
+    triangles is judged over its area, as the run's film is, not at two centroids."""
+    from opl.geometry.samples import max_edge_for_gun, sample_surface
+
+    faces = np.asarray(faces, dtype=np.int64)
+    edge = max_edge_for_gun(gun, SAMPLE_EDGE_FRACTION)
+    tri = np.asarray(part.mesh.vertices)[np.asarray(part.mesh.faces)[faces]]
+    longest = float(np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max()) if len(faces) else 0.0
+    if longest <= edge:
+        keep = faces[:: max(1, int(math.ceil(len(faces) / max_count)))]
+        return part.face_centers_mm[keep], part.face_normals[keep], part.face_areas_mm2[keep]
+    samples = sample_surface((np.asarray(part.mesh.vertices), np.asarray(part.mesh.faces)[faces]), edge)
+    normals = np.asarray(part.face_normals)[faces][samples.source_face]  # the face's own orientation
+    k = slice(None, None, max(1, int(math.ceil(len(samples.points_mm) / max_count))))
+    return samples.points_mm[k], normals[k], samples.areas_mm2[k]
+
+
 def film_quality(part: Part, patch: Patch, strokes, gun: GunModel, target_mm: float, tolerance: float) -> float:
-    """The predicted area fraction of the patch's faces within target +- tolerance after the strokes are
+    """The predicted area fraction of the patch's surface within target +- tolerance after the strokes are
     flown at fitted speeds (`stroke_influence` with the part's occlusion on a coarser step, `fit_speeds`;
-    every k-th face of a patch of more than QUALITY_MAX_FACES)."""
-    faces = patch.faces[:: max(1, int(math.ceil(len(patch.faces) / QUALITY_MAX_FACES)))]
-    infl = stroke_influence(gun, list(strokes), part.face_centers_mm[faces], part.face_normals[faces], part.mesh,
+    at `surface_points`, at most QUALITY_MAX_FACES)."""
+    pts, nrm, area = surface_points(part, patch.faces, gun, QUALITY_MAX_FACES)
+    infl = stroke_influence(gun, list(strokes), pts, nrm, part.mesh,
                             step_mm=QUALITY_STEP_MM, occlusion_step_mm=4 * QUALITY_STEP_MM)
     v0 = np.array([s.speed_mm_s for s in strokes])
-    area = part.face_areas_mm2[faces]
     v = fit_speeds(infl, area, target_mm, v0, tolerance)
     return film_figures(infl @ (1.0 / v), area, target_mm, tolerance)["within_tolerance_area_fraction"]

@@ -26,9 +26,11 @@ from opl.geometry.part import _check_raw, paint_mask, read_mesh
 from opl.robot.kinematics import TWO_PI, inverse_kinematics
 from opl.scene import Scene
 
-#: Faces scored per candidate (the largest first, the rest by a fixed stride): enough for a share to
-#: within a point or two, few enough for the whole search to take a fraction of a second.
+#: Surface samples scored per candidate (the largest first, the rest by a fixed stride): enough for a
+#: share to within a point or two, few enough for the whole search to take a fraction of a second.
 SCORE_FACES = 400
+#: The scored samples are triangles of the surface with no edge longer than this (mm).
+SAMPLE_EDGE_MM = 60.0
 #: The near side of the part's bounding box: this far in front of the robot's base at least (mm), and
 #: the coarse grid's range and step for it and for the bottom's height above the floor.
 NEAR_MM = (500.0, 1300.0, 100.0)
@@ -79,15 +81,19 @@ def _score_faces(areas: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return np.concatenate([big, rest[:: max(1, len(rest) // (SCORE_FACES - len(big)))]])
 
 
-def choose_position(robot, mesh: trimesh.Trimesh, paint, standoff_mm: float, source: str = "part",
+def choose_position(robot, mesh: trimesh.Trimesh, paint, standoff_mm: float, name: str = "part",
                     clear_at_home=None) -> Placement:
     """The best position for a mesh already rotated and scaled (world mm, at its own origin), `paint`
     its PaintSpec. clear_at_home: callable(vertices_mm, faces) -> bool, True where the placed mesh keeps
     clear of the robot at home (default: not checked)."""
+    from opl.geometry.samples import sample_surface
+
     lo, hi = mesh.bounds
-    centres0 = np.asarray(mesh.triangles_center, dtype=float)
-    normals = np.asarray(mesh.face_normals, dtype=float)
-    areas = np.asarray(mesh.area_faces, dtype=float)
+    # score on the surface, not on the triangles: a wall of two triangles counts as its area
+    samples = sample_surface(mesh, SAMPLE_EDGE_MM)
+    centres0, source = samples.points_mm, samples.source_face
+    normals = np.asarray(mesh.face_normals, dtype=float)[source]
+    areas = samples.areas_mm2
     groups = np.zeros(len(mesh.faces), dtype=np.int64)
     no_rays = replace(paint, visible_only=False)
     y0 = -0.5 * (lo[1] + hi[1])
@@ -98,7 +104,7 @@ def choose_position(robot, mesh: trimesh.Trimesh, paint, standoff_mm: float, sou
         if key not in tried:
             shift = np.array([near - lo[0], y0, bottom - lo[2]])
             moved = trimesh.Trimesh(mesh.vertices + shift, mesh.faces, process=False)
-            mask = paint_mask(moved, groups, ("mesh",), no_rays, source)
+            mask = paint_mask(moved, groups, ("mesh",), no_rays, name)[source]
             faces = _score_faces(areas, mask)
             if len(faces) == 0:
                 tried[key] = 0.0
@@ -127,7 +133,7 @@ def choose_position(robot, mesh: trimesh.Trimesh, paint, standoff_mm: float, sou
 
     first = ranked(coarse)
     if not first:
-        raise GeometryError(f"{source}: nothing of the faces to paint can be reached by the robot anywhere "
+        raise GeometryError(f"{name}: nothing of the faces to paint can be reached by the robot anywhere "
                             f"in front of it (tried {len(tried)} positions)")
     (a0, b0), _ = first[0]
     fine = [(a, b) for a, b in grid((a0 - NEAR_MM[2] / 2, a0 + NEAR_MM[2] / 2, FINE_STEP_MM),
@@ -136,7 +142,7 @@ def choose_position(robot, mesh: trimesh.Trimesh, paint, standoff_mm: float, sou
         shift = np.array([near - lo[0], y0, bottom - lo[2]])
         if clear_at_home is None or clear_at_home(mesh.vertices + shift, mesh.faces):
             return Placement(tuple(float(v) for v in shift), float(s), len(tried))
-    raise GeometryError(f"{source}: every position where the robot reaches the part puts the part into the "
+    raise GeometryError(f"{name}: every position where the robot reaches the part puts the part into the "
                         "robot at its home pose")
 
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from opl.geometry.part import Part
-from opl.planning.film_model import film_figures, fit_speeds, stroke_influence
+from opl.planning.film_model import film_figures, fit_speeds, stroke_influence, surface_points
 from opl.planning.patterns import with_strokes
 from opl.planning.strokes import PatchRaster, Stroke, tilted
 from opl.planning.surface_map import TILTS_RAD, stroke_clear
@@ -34,7 +34,7 @@ class SpeedFit:
 
     speeds_mm_s: {(patch, stroke index in the chosen candidate, after drops): speed}; before / after:
     the predicted film's figures over the painted faces (`film_figures`), with the raster speed and with
-    the fitted speeds; predicted_mm: (m,) film at the faces `fit_faces(part)` with the fitted speeds; dropped: (patch, stroke index before drops) of the strokes left out."""
+    the fitted speeds; predicted_mm: (m,) film at the samples `fit_points(part, gun)` with the fitted speeds; dropped: (patch, stroke index before drops) of the strokes left out."""
 
     speeds_mm_s: dict
     before: dict
@@ -49,11 +49,10 @@ class SpeedFit:
                 "dropped": [{"patch": p, "stroke": i} for p, i in self.dropped]}
 
 
-def fit_faces(part: Part) -> np.ndarray:
-    """The painted faces the speed fit predicts the film at: all of them, or every k-th of more than
-    FIT_MAX_FACES (the film is smooth over the footprint's scale, tens of faces across)."""
-    faces = part.painted_faces
-    return faces[:: max(1, int(math.ceil(len(faces) / FIT_MAX_FACES)))]
+def fit_points(part: Part, gun) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where the speed fit predicts the film: `surface_points` of the painted faces, at most FIT_MAX_FACES
+    (points (m, 3) mm, normals (m, 3), areas (m,) mm^2)."""
+    return surface_points(part, part.painted_faces, gun, FIT_MAX_FACES)
 
 
 def _tilt_options(stroke: Stroke, part: Part, tree, reach, scene: Scene, pts: np.ndarray, nrm: np.ndarray
@@ -96,8 +95,7 @@ def _refine_tilts(strokes: list[Stroke], infl: np.ndarray, rasters, part: Part, 
     (part, tree, reach)); the choice among them goes stroke after stroke."""
     p = scene.planning
     target, tol = scene.coating.target_mm, scene.coating.tolerance
-    faces = fit_faces(part)
-    pts, nrm = part.face_centers_mm[faces], part.face_normals[faces]
+    pts, nrm, _ = fit_points(part, scene.gun)
     v0 = np.array([s.speed_mm_s for s in strokes])
     strokes, infl = list(strokes), infl.copy()
     tried = tilt_search_strokes(strokes, rasters, p.tilt_search_lines)
@@ -142,8 +140,7 @@ def fit_stroke_speeds(part: Part, rasters: tuple[PatchRaster, ...], scene: Scene
     TILT_GAIN): where to aim a narrow strip's overspray is a film question, not a geometric one."""
     p = scene.planning
     strokes = [s for r in rasters for s in r.best.strokes]
-    faces = fit_faces(part)
-    pts, nrm, area = part.face_centers_mm[faces], part.face_normals[faces], part.face_areas_mm2[faces]
+    pts, nrm, area = fit_points(part, scene.gun)
     if helper is None or not refs:
         helper, refs = Helper(), (part, tree, reach)
     columns = helper.map(_influence_column, strokes, scene.gun, pts, nrm, refs[0])  # one per stroke

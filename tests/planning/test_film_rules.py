@@ -318,3 +318,28 @@ def test_the_tilt_search_tries_the_chosen_number_of_lines_on_each_side():
     assert tilt_search_strokes(strokes, rasters, 1) == [0, 4, 5, 6]
     assert tilt_search_strokes(strokes, rasters, 2) == [0, 1, 3, 4, 5, 6]
     assert tilt_search_strokes(strokes, rasters, 3) == list(range(7))
+
+
+def test_the_planners_film_samples_follow_the_surface_not_the_triangles():
+    """`surface_points`: a square of two triangles and the same square in 800 triangles give samples of
+    the same total area, spread over the square (not two centroids), so the film predicted on them agrees."""
+    import trimesh
+
+    from opl.geometry.part import part_from_mesh
+    from opl.gun.models import gun_preset
+    from opl.planning.film_model import surface_points
+
+    gun = gun_preset("gasparetto2010")
+    coarse = trimesh.Trimesh([[0, 0, 0], [400, 0, 0], [400, 400, 0], [0, 400, 0]], [[0, 1, 2], [0, 2, 3]])
+    fine = trimesh.Trimesh(*trimesh.remesh.subdivide_to_size(coarse.vertices, coarse.faces, 20.0))
+    for mesh in (coarse, fine):
+        part = part_from_mesh(mesh)
+        pts, nrm, area = surface_points(part, part.painted_faces, gun, 100_000)
+        assert area.sum() == pytest.approx(160_000.0)
+        assert len(pts) > 100  # sampled, not the two faces' centroids
+        np.testing.assert_allclose(nrm, np.tile([0.0, 0.0, 1.0], (len(nrm), 1)), atol=1e-12)
+        # evenly spread: the area-weighted centroid is the square's centre, its spread a uniform square's
+        c = area @ pts / area.sum()
+        np.testing.assert_allclose(c, [200.0, 200.0, 0.0], atol=1e-6)
+        spread = np.sqrt(area @ ((pts[:, 0] - 200.0) ** 2) / area.sum())
+        assert spread == pytest.approx(400.0 / math.sqrt(12.0), rel=0.02)
