@@ -27,6 +27,7 @@ import sys
 import tempfile
 import threading
 import time
+import types
 from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
@@ -116,6 +117,11 @@ def _resolve(values, shared: dict[str, Any]):
 
 def _identity(value):
     return value
+
+
+def _apply(item, fn: Callable, *args, **kwargs):
+    """fn(item, *args, **kwargs): `Helper.map` of a callable object sent once (fn arrives resolved)."""
+    return fn(item, *args, **kwargs)
 
 
 def _name(fn: Callable) -> str:
@@ -376,6 +382,8 @@ class Helper:
         n = len(items)
         if self.broken or n < 2:
             return [self._here(fn, (item, *args), kwargs) for item in items]
+        if not isinstance(fn, types.FunctionType):  # a callable object (a stage's bound problem): sent once
+            args, fn = (self._sent_once(fn), *args), _apply
         lock = threading.RLock()  # a claim and the helper's record of it are one step (see the end)
         cursor = [0]  # items from cursor[0] on are unclaimed
         theirs: dict[int, Task] = {}
@@ -411,6 +419,15 @@ class Helper:
         for i, task in pending:
             out[i] = task.result()
         return out
+
+    def _sent_once(self, fn) -> Ref:
+        """A Ref to a callable object `map` was given, shared with the helper the first time it is seen (so
+        a stage can hand map the same bound problem generation after generation without it crossing each
+        time; such an object must not change once given)."""
+        key = f"map.callable.{id(fn)}"
+        if self._local.get(key) is not fn:
+            self.share(key, fn)
+        return Ref(key)
 
     def close(self) -> None:
         if self._pool is not None:

@@ -255,3 +255,19 @@ def test_the_helper_dies_with_its_parent(tmp_path):
     while not gone() and time.monotonic() < deadline:
         time.sleep(0.05)
     assert gone(), f"helper {child} outlived its killed parent"
+
+
+class _Scaled:
+    def __init__(self, factor, big):
+        self.factor, self.big = factor, big
+
+    def __call__(self, x):
+        return x * self.factor + int(self.big.sum()), os.getpid()
+
+
+def test_map_of_a_callable_object_sends_it_once_and_gives_the_plain_values(helper):
+    fn = _Scaled(3, np.ones(BIG_ARRAY_BYTES // 8 + 1))
+    expected = [fn(x)[0] for x in range(8)]
+    for _ in range(3):  # three "generations": the object crosses the first time only
+        assert [v for v, _ in helper.map(fn, list(range(8)))] == expected
+    assert sum(k.startswith("map.callable.") for k in helper._local) == 1

@@ -48,7 +48,6 @@ from opl.planning.patterns import with_strokes
 from opl.planning.strokes import PatchRaster, Stroke
 from opl.planning.surface_map import stroke_clear
 from opl.scene import Scene
-from opl.workers import Helper
 
 #: Sharp mesh edges chain when their directions are within STRAIGHT_RAD and their normals within NORMAL_RAD.
 STRAIGHT_RAD = math.radians(5.0)
@@ -225,16 +224,16 @@ LAYOUTS_KEPT = 32
 
 
 def _section_layout(dihedral_deg: float, gun: GunModel, standoff_mm: float, target_mm: float, spacing_mm: float,
-                    speed_mm_s: float, seed: int, helper=None) -> tuple[tuple[CornerStroke, ...], float]:
+                    speed_mm_s: float, seed: int, map=None) -> tuple[tuple[CornerStroke, ...], float]:
     """The optimised variable-tilt strokes of a corner of this dihedral in its section frame, and the
     distance at which the faces' rasters take over (opl.studies.edge_strokes.edge_strokes on a unit edge); kept for
-    the same arguments (a helper only shares out the work: it does not change the result)."""
+    the same arguments (map, a map-like callable, only shares out the work: it does not change the result)."""
     key = (dihedral_deg, gun, standoff_mm, target_mm, spacing_mm, speed_mm_s, seed)
     if key not in _LAYOUTS:
         corner = ExternalCorner(math.radians(dihedral_deg))
         n1, n2 = corner.face_axes(1)[1], corner.face_axes(2)[1]
         es = edge_strokes([0.0, 0.0, 0.0], [0.0, 1.0, 0.0], n1, n2, gun, standoff_mm, target_mm, spacing_mm,
-                          speed_mm_s, step_mm=1.0, optimise=True, seed=seed, helper=helper)
+                          speed_mm_s, step_mm=1.0, optimise=True, seed=seed, map=map)
         while len(_LAYOUTS) >= LAYOUTS_KEPT:
             _LAYOUTS.pop(next(iter(_LAYOUTS)))
         _LAYOUTS[key] = (es.strokes, float(es.raster_start_mm))
@@ -311,14 +310,14 @@ class EdgeSet:
 
 
 def edge_stroke_set(edge: SharpEdge, gun: GunModel, standoff_mm: float, target_mm: float, spacing_mm: float,
-                    speed_mm_s: float, extend_mm: float | None = None, seed: int = 0, helper=None) -> EdgeSet:
+                    speed_mm_s: float, extend_mm: float | None = None, seed: int = 0, map=None) -> EdgeSet:
     """The variable-tilt set for an edge (module docstring): the section layout of opl.studies.corner3d for its
-    dihedral (rounded to 1 deg) in the edge's own section frame. helper: an `opl.workers.Helper` that
-    takes part of the layout's swarm optimisation."""
+    dihedral (rounded to 1 deg) in the edge's own section frame. map: a map-like callable that may share out
+    the layout's swarm optimisation."""
     frame, _ = section_frame(edge.normal_1, edge.normal_2, edge.direction)
     deg = float(np.clip(round(math.degrees(edge.dihedral_rad)), *DIHEDRAL_RANGE_DEG))
     strokes, start = _section_layout(deg, gun, float(standoff_mm), float(target_mm), float(spacing_mm),
-                                     float(speed_mm_s), int(seed), helper)
+                                     float(speed_mm_s), int(seed), map)
     ext = gun.half_length_mm if extend_mm is None else float(extend_mm)
     return EdgeSet(edge, strokes, start, float(spacing_mm), frame, ext)
 
@@ -432,7 +431,7 @@ class EdgePlan:
 
 
 def with_edge_strokes(rasters: tuple[PatchRaster, ...], part: Part, labels: np.ndarray, tree, scene: Scene,
-                      spacing: SpacingResult, helper: Helper | None = None) -> tuple[tuple[PatchRaster, ...], tuple[EdgePlan, ...]]:
+                      spacing: SpacingResult, map=None) -> tuple[tuple[PatchRaster, ...], tuple[EdgePlan, ...]]:
     """The chosen rasters with the variable-tilt strokes of every sharp external edge (module docstring): the
     two adjacent patches' raster strokes cut out of the edge's band, each face's edge strokes spread to
     meet a raster line parallel to the edge just past it, the strokes aimed at the painted surface and
@@ -456,7 +455,7 @@ def with_edge_strokes(rasters: tuple[PatchRaster, ...], part: Part, labels: np.n
                                    f"spacing ({w:.0f} mm): left to the rasters"))
             continue
         sets.append(edge_stroke_set(e, scene.gun, scene.standoff_mm, scene.coating.target_mm, w, v,
-                                    p.edge_overspray_along_mm, p.seed, helper))
+                                    p.edge_overspray_along_mm, p.seed, map))
     painted = cKDTree(part.face_centers_mm[part.paint_mask])
     near = ON_SURFACE_SPACINGS * w
     strokes = {r.patch.index: list(r.best.strokes) for r in rasters}

@@ -271,7 +271,8 @@ def plan(scene: Scene, part: Part | None = None, *, transition_cost=None, helper
     edge_plans: tuple[EdgePlan, ...] = ()
     if p.edge_strokes:
         with _stage("edges", timings):
-            rasters, edge_plans = with_edge_strokes(rasters, part, labels, tree, scene, spacing, helper)
+            rasters, edge_plans = with_edge_strokes(rasters, part, labels, tree, scene, spacing,
+                                                    helper.map if helper.parallel else None)
             if not rasters:
                 raise PlanningError(f"{scene.source}: no strokes left after the edge strokes")
     reach_fixes: tuple[ReachFix, ...] = ()

@@ -78,7 +78,7 @@ def edge_strokes(
     step_mm: float = 10.0,
     optimise: bool = False,
     seed: int = 0,
-    helper=None,
+    map=None,
 ) -> EdgeStrokeSet:
     """The variable-tilt stroke set for an external edge.
 
@@ -89,8 +89,9 @@ def edge_strokes(
     (edge stroke on the bisector, face strokes at k w tilted by the zones' profile); with it the offsets,
     standoffs, tilt profile and speeds come from `variable_tilt_strategy(..., optimise_profiles=True)` for
     this dihedral, with standoffs within +-25 % of standoff_mm and speeds within a factor 3 of the raster
-    speed. Raises GeometryError for a degenerate edge or a dihedral outside [60, 150] deg. helper: an
-    `opl.workers.Helper` that evaluates part of each swarm generation (the result is the same without).
+    speed. Raises GeometryError for a degenerate edge or a dihedral outside [60, 150] deg. map: a map-like
+    callable, map(fn, items, *args) -> list, that may share out each swarm generation (the result is the
+    same without).
     """
     a = np.asarray(edge_start_mm, dtype=float).reshape(-1)
     b = np.asarray(edge_end_mm, dtype=float).reshape(-1)
@@ -113,7 +114,7 @@ def edge_strokes(
                         standoff_bounds_mm=(0.75 * standoff_mm, 1.25 * standoff_mm),
                         speed_bounds_mm_s=(speed_mm_s / 3.0, 3.0 * speed_mm_s))
     if optimise:
-        problem, opt = _optimise_tilt(study, True, "pso", seed, helper)
+        problem, opt = _optimise_tilt(study, True, "pso", seed, map)
         p = opt.x
     else:
         problem = _TiltProblem(study, free_zones=False, free_speed=False)

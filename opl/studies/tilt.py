@@ -112,22 +112,30 @@ def variable_tilt_strategy(study: CornerStudy, optimise_profiles: bool = False, 
 SWARM_PIECES = 2
 
 
-def _deviations(pop: np.ndarray, problem: "_TiltProblem") -> np.ndarray:
-    return problem.deviation(pop)
+class _Deviations:
+    """problem.deviation as a callable object, for a map to send once and call on each piece."""
+
+    def __init__(self, problem: "_TiltProblem") -> None:
+        self.problem = problem
+
+    def __call__(self, pop: np.ndarray) -> np.ndarray:
+        return self.problem.deviation(pop)
 
 
-def _optimise_tilt(study: CornerStudy, optimise_profiles: bool, method: str, seed: int, helper=None):
+def _optimise_tilt(study: CornerStudy, optimise_profiles: bool, method: str, seed: int, map=None):
+    """The tilt problem and its optimum. map: a map-like callable map(fn, items, *args) -> list that may
+    share out each swarm generation's particles (default: the whole generation at once, here)."""
     from opl.studies.corner2d import de_minimise, pso_minimise
 
     problem = _TiltProblem(study, optimise_profiles, optimise_profiles)
     lo, hi = problem.bounds()
     if method == "pso":
         fun = problem.deviation
-        if helper is not None and helper.parallel:  # each generation's particles shared out, in order
-            ref = helper.share("corner.tilt_problem", problem)
+        if map is not None:  # each generation's particles in SWARM_PIECES, in order
+            deviations = _Deviations(problem)
 
             def fun(pop):
-                return np.concatenate(helper.map(_deviations, np.array_split(pop, SWARM_PIECES), ref))
+                return np.concatenate(map(deviations, np.array_split(pop, SWARM_PIECES)))
         opt = pso_minimise(fun, lo, hi, np.random.default_rng(seed))
     elif method == "de":
         opt = de_minimise(problem.deviation, lo, hi, seed=seed, maxiter=60, popsize=8)

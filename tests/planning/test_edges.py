@@ -182,7 +182,9 @@ def test_a_helper_shares_out_the_swarm_and_changes_nothing():
     edges_module._LAYOUTS.clear()
     helper = Helper._fork()  # pytest's own threads make Helper.start() refuse; the swarm casts no rays
     try:
-        shared = _section_layout(*args, helper)
+        shared = _section_layout(*args, helper.map)
+        # the swarm's bound problem crossed once, for all its generations
+        assert sum(k.startswith("map.callable.") for k in helper._local) == 1
     finally:
         helper.close()
     assert shared[1] == alone[1] and shared[0] == alone[0]
