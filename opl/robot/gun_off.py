@@ -26,7 +26,7 @@ from opl.robot.joint_path import (
     solve_waypoint,
 )
 from opl.robot.kinematics import solve_pose
-from opl.robot.model import RobotModel
+from opl.robot.model import CLEARANCE_MARGIN_MM, RobotModel
 from opl.robot.moves import Chain, chain_moves, rest, ruckig_move
 
 
@@ -152,23 +152,42 @@ def _lift_of(position_mm, stroke_end: tuple[np.ndarray, np.ndarray]) -> float:
     return along if along > 0 and off < CORNER_TOLERANCE_MM else 0.0
 
 
-def _clear_moves(robot: RobotModel, checker, chains: dict, ends, strokes: list[SegmentJoints],
-                 gaps: list[_Gap], helper=None, shared_checker=None) -> tuple[dict[int, str], dict[int, int]]:
-    """Check every gun-off chain with `checker` (a collision.ClearanceChecker) and re-plan the ones in
-    contact (in place in `chains`): the planned route, then RETRY_ROUTES, keeping the one with the
-    fewest contact samples. Where a stroke a chain joins is itself in contact no lift clears it; only
-    the direct move is tried then. Returns the route name and the contact samples per gap. The gaps are
-    shared with `helper` (an opl.workers.Helper; shared_checker: its checker)."""
-    from opl.workers import Helper
+class GapRouter:
+    """`_gap_route` for one program's gaps as a callable object, for a map-like callable to send once: it
+    opens its ClearanceChecker (robot, part, floor, margin) on its first call in a process and keeps it
+    open there, or uses the one it is given (`checker`, this process's); the checker does not travel."""
 
-    if helper is None or shared_checker is None:
-        helper, shared_checker = Helper(), checker
+    def __init__(self, robot: RobotModel, part_mesh, floor: bool, margin_mm: float, lift_mm: float,
+                 checker=None) -> None:
+        self.robot, self.part_mesh, self.floor, self.margin_mm, self.lift_mm = robot, part_mesh, floor, margin_mm, lift_mm
+        self._checker = checker
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_checker": None}
+
+    def __call__(self, item: tuple) -> tuple[str, Chain, int]:
+        if self._checker is None:
+            self._checker = _open_checker(self.robot, self.part_mesh, self.floor, self.margin_mm)
+        return _gap_route(item, self.robot, self._checker, self.lift_mm)
+
+
+def _clear_moves(robot: RobotModel, checker, chains: dict, ends, strokes: list[SegmentJoints],
+                 gaps: list[_Gap], part_mesh=None, floor: bool = False, margin_mm: float = CLEARANCE_MARGIN_MM,
+                 map=None) -> tuple[dict[int, str], dict[int, int]]:
+    """Check every gun-off chain with `checker` (a collision.ClearanceChecker on part_mesh, floor and
+    margin_mm) and re-plan the ones in contact (in place in `chains`): the planned route, then
+    RETRY_ROUTES, keeping the one with the fewest contact samples. Where a stroke a chain joins is itself
+    in contact no lift clears it; only the direct move is tried then. Returns the route name and the
+    contact samples per gap. map: a map-like callable map(fn, items) -> list that may share the gaps out
+    (a process other than this one opens a checker of its own)."""
     lift_default = _planned_lift(strokes, gaps) or DEFAULT_LIFT_MM
     order = sorted(chains, key=lambda g: -chains[g].duration_s)  # the longest moves first
     items = [(chains[g], ends(g), gaps[g], {k: strokes[k] for k in (gaps[g].before, gaps[g].after) if k is not None})
              for g in order]
+    router = GapRouter(robot, part_mesh, floor, margin_mm, lift_default, checker)
+    routed = [router(item) for item in items] if map is None else map(router, items)
     routes, found = {}, {}
-    for g, (name, chain, got) in zip(order, helper.map(_gap_route, items, robot, shared_checker, lift_default)):
+    for g, (name, chain, got) in zip(order, routed):
         chains[g], routes[g], found[g] = chain, name, got
     return {g: routes[g] for g in chains}, {g: found[g] for g in chains}
 
@@ -197,7 +216,7 @@ def _gap_route(item: tuple, robot: RobotModel, checker, lift_default: float) -> 
 
 
 def _open_checker(robot: RobotModel, part_mesh, floor: bool, margin_mm: float):
-    """A ClearanceChecker for the helper process, open for as long as it lives."""
+    """A ClearanceChecker, open for as long as the process that opened it lives (`GapRouter`)."""
     from opl.robot.collision import ClearanceChecker
 
     return ClearanceChecker(robot, part_mesh=part_mesh, floor=floor, margin_mm=margin_mm,

@@ -30,7 +30,7 @@ import math
 import numpy as np
 
 from opl.errors import ConfigError, TimingError
-from opl.robot.gun_off import GunOffMove, _clear_moves, _Gap, _open_checker, _program
+from opl.robot.gun_off import GunOffMove, _clear_moves, _Gap, _program
 from opl.robot.joint_path import JointPath
 from opl.robot.model import CLEARANCE_MARGIN_MM, RobotModel
 from opl.robot.moves import Chain, chain_moves, rest
@@ -47,7 +47,7 @@ DEFAULT_SAMPLE_RATE_HZ = 250.0
 def time_joint_path(robot: RobotModel, joint_path: JointPath,
                     sample_rate_hz: float = DEFAULT_SAMPLE_RATE_HZ, q_start=None,
                     end_at_home: bool = True, part_mesh=None, floor: bool | None = None,
-                    margin_mm: float = CLEARANCE_MARGIN_MM, helper=None) -> JointTrajectory:
+                    margin_mm: float = CLEARANCE_MARGIN_MM, map=None) -> JointTrajectory:
     """Time `joint_path` into one JointTrajectory sampled every 1 / sample_rate_hz seconds.
 
     The program starts at rest at `q_start` (default: home) and ends at rest at home (or at its last
@@ -59,7 +59,8 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
     contacts kept (JointTrajectory.moves says which, and what remains). A stroke that cannot be timed is
     left out (JointTrajectory.skipped) and the arm passes its ends with the gun off; raises TimingError
     only if no gun-off move can join what remains.
-    helper: an opl.workers.Helper that checks a share of the moves (the trajectory is the same without).
+    map: a map-like callable, map(fn, items) -> list, that may share out the moves' checks (the
+    trajectory is the same without).
     """
     if not (math.isfinite(sample_rate_hz) and sample_rate_hz > 0):
         raise ConfigError(f"sample_rate_hz = {sample_rate_hz} must be > 0")
@@ -69,9 +70,6 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
     strokes, gaps = _program(joint_path)
     check = part_mesh is not None or bool(floor)
     use_floor = part_mesh is not None if floor is None else bool(floor)
-    shared = None
-    if check and helper is not None and helper.parallel:  # the helper opens its checker while the moves are made
-        shared = helper.share_call("timing.checker", _open_checker, robot, part_mesh, use_floor, margin_mm)
     # Program ends: from rest at q_start; to rest at home, or at the last waypoint, or the last stroke's end.
     first, last = gaps[0], gaps[-1]
     if first.vias and np.allclose(first.vias[0][0], q_start, atol=1e-9):
@@ -142,9 +140,8 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
 
         with ClearanceChecker(robot, part_mesh=part_mesh, floor=use_floor, margin_mm=margin_mm,
                               self_collision=True) as checker:
-            if shared is not None:
-                helper.set_local(shared.key, checker)
-            routes, found = _clear_moves(robot, checker, chains, ends, strokes, gaps, helper, shared)
+            routes, found = _clear_moves(robot, checker, chains, ends, strokes, gaps, part_mesh, use_floor,
+                                         margin_mm, map)
     pieces: list = []
     reports: list[GunOffMove] = []
     clock = 0.0
