@@ -21,7 +21,7 @@ name = "{name}"
 
 [part]
 mesh = "{mesh}"
-units = "{units}"{units_note}
+units = "{units}"{units_note}{degenerate}
 position_mm = "auto"        # in front of the robot, where it reaches the most of the faces to paint;
                             # give [x, y, z] to place it yourself
 # rotation_deg = [0.0, 0.0, 0.0]   # turn it first (extrinsic x, then y, then z)
@@ -70,6 +70,11 @@ def scene_text(mesh_path: Path, scene_path: Path) -> tuple[str, str]:
     if not extent > 0:
         raise ConfigError(f"{mesh_path}: the mesh has no extent (no vertices, or all at one point)")
     units, why = guess_units(extent)
+    v = np.asarray(raw.vertices, dtype=float)
+    f = np.asarray(raw.faces, dtype=np.int64)
+    zero = int((np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1) == 0).sum())
+    degenerate = (f"\ndrop_degenerate_faces = true   # the mesh has {zero} zero-area face(s): left out"
+                  if zero else "")
     base = scene_path.resolve().parent
 
     def where(path: Path) -> str:  # relative to the scene where that stays short, else absolute
@@ -78,7 +83,8 @@ def scene_text(mesh_path: Path, scene_path: Path) -> tuple[str, str]:
 
     text = TEMPLATE.format(
         mesh_name=mesh_path.name, scene_name=scene_path.name, name=mesh_path.stem,
-        mesh=where(mesh_path), units=units, units_note=f"                # {why}", urdf=where(URDF_PATH))
+        mesh=where(mesh_path), units=units, units_note=f"                # {why}", degenerate=degenerate,
+        urdf=where(URDF_PATH))
     return text, why
 
 

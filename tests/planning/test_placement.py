@@ -113,3 +113,14 @@ def test_the_new_scene_runs_as_it_is_and_reports_where_the_part_went(tmp_path, c
     assert report["unreachable_strokes"] == []
     assert report["thickness"]["within_tolerance_area_fraction"] > 0.5
     assert "part placed" in capsys.readouterr().out
+
+
+def test_scene_new_leaves_out_zero_area_faces_and_says_so(tmp_path):
+    box = trimesh.creation.box(extents=(0.01, 0.6, 0.4))
+    faces = np.vstack([box.faces, [[0, 0, 1]]])  # one zero-area face, as exports often carry
+    (tmp_path / "plate.obj").write_text("".join(f"v {x} {y} {z}\n" for x, y, z in box.vertices)
+                                        + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces))
+    assert main(["scene", "new", str(tmp_path / "plate.obj")]) == 0
+    text = (tmp_path / "plate.toml").read_text()
+    assert "drop_degenerate_faces = true   # the mesh has 1 zero-area face(s)" in text
+    assert load_scene(tmp_path / "plate.toml").part.drop_degenerate_faces
