@@ -35,6 +35,9 @@ SAMPLE_EDGE_MM = 60.0
 #: the coarse grid's range and step for it and for the bottom's height above the floor.
 NEAR_MM = (500.0, 1300.0, 100.0)
 BOTTOM_MM = (0.0, 1300.0, 100.0)
+#: A face counts as reachable only where its nozzle pose is at least this high: the gun's body, behind the
+#: nozzle, needs room above the floor.
+NOZZLE_FLOOR_MM = 300.0
 #: The fine grid around the best coarse candidate: half its step either way, in this step.
 FINE_STEP_MM = 50.0
 #: A candidate within this share of the best is as good: the one nearest the grid's middle is kept.
@@ -53,7 +56,8 @@ class Placement:
 
 def reachable(robot, centres_mm: np.ndarray, normals: np.ndarray, standoff_mm: float) -> np.ndarray:
     """(n,) bool: the nozzle pose standoff_mm out along each face normal, spraying into the face, has an
-    IK branch inside the joint limits (whole turns allowed; the gun's turn about its axis is free)."""
+    IK branch inside the joint limits (whole turns allowed; the gun's turn about its axis is free) and
+    is at least NOZZLE_FLOOR_MM above the floor."""
     n = np.asarray(normals, dtype=float)
     z = -n
     helper = np.where(np.abs(z[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
@@ -64,11 +68,12 @@ def reachable(robot, centres_mm: np.ndarray, normals: np.ndarray, standoff_mm: f
     poses[:, :3, 0], poses[:, :3, 1], poses[:, :3, 2] = x, y, z
     poses[:, :3, 3] = np.asarray(centres_mm, dtype=float) + standoff_mm * n
     q = inverse_kinematics(robot, poses).joints  # (n, 8, 6), NaN where a branch does not exist
+    high = poses[:, 2, 3] >= NOZZLE_FLOOR_MM
     lo, hi = robot.lower_rad, robot.upper_rad
     span = hi - lo
     # some whole-turn copy of q lies in [lo, hi] iff (q - lo) mod 2 pi <= hi - lo (or the range is a turn)
     ok = (np.mod(q - lo, TWO_PI) <= span) | (span >= TWO_PI)
-    return np.any(np.all(ok & ~np.isnan(q), axis=2), axis=1)
+    return np.any(np.all(ok & ~np.isnan(q), axis=2), axis=1) & high
 
 
 def _score_faces(areas: np.ndarray, mask: np.ndarray) -> np.ndarray:

@@ -25,7 +25,7 @@ class StrokeReach:
     """The reach test of a scene's robot: `check(stroke)` is "" when the robot's IK
     (opl.robot.joint_path.solve_toolpath) reaches the whole stroke on one branch within the joint limits
     with the arm clear of itself (opl.robot.collision.SelfClearance) and, given the part, with no link
-    within the collision margin of the part (opl.robot.collision.ClearanceChecker) along it; else
+    within the collision margin of the part or the floor (opl.robot.collision.ClearanceChecker) along it; else
     "unreachable" or "contact". Called, it says whether the check passed."""
 
     def __init__(self, robot, part_mesh=None):
@@ -33,7 +33,7 @@ class StrokeReach:
 
         self.robot = robot
         self.arm = shared_self_clearance(robot)
-        self.checker = None if part_mesh is None else ClearanceChecker(robot, part_mesh=part_mesh, floor=False)
+        self.checker = None if part_mesh is None else ClearanceChecker(robot, part_mesh=part_mesh, floor=True)
 
     def check(self, stroke: Stroke) -> str:
         from opl.errors import KinematicsError

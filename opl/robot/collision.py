@@ -248,6 +248,32 @@ class SelfClearance:
         return True
 
 
+class ArmClearance:
+    """`clear(q)`: whether the arm keeps clear of itself, the part and the floor (within the margin) at the
+    configurations q (m, 6) rad, every `stride`-th and the last; for the IK's branch choice of a whole
+    program, so that a stroke runs on a branch that does not take the arm through the part where one
+    exists. A context manager."""
+
+    def __init__(self, robot: RobotModel, part_mesh, margin_mm: float = DEFAULT_MARGIN_MM, stride: int = 2):
+        self.arm = SelfClearance(robot, margin_mm)
+        self.part = ClearanceChecker(robot, part_mesh=part_mesh, floor=True, margin_mm=margin_mm)
+        self.stride = max(1, int(stride))
+
+    def __enter__(self) -> "ArmClearance":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.arm.checker.close()
+        self.part.close()
+
+    def clear(self, q) -> bool:
+        q = np.atleast_2d(np.asarray(q, dtype=float))
+        if not self.arm.clear(q):
+            return False
+        picks = [*range(0, len(q) - 1, self.stride), len(q) - 1]
+        return not any(self.part.in_contact(q[k]) for k in picks)
+
+
 _SHARED: dict = {}
 
 

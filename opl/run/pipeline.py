@@ -179,7 +179,7 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
     starts writing outputs then)."""
     on_stage = (lambda name, value: None) if on_stage is None else on_stage
     helper = Helper() if helper is None else helper
-    from opl.robot.collision import SelfClearance
+    from opl.robot.collision import ArmClearance
     from opl.robot.joint_path import solve_toolpath
     from opl.robot.timing import time_joint_path
 
@@ -199,7 +199,8 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
     helper.idle()
     samples_task = helper.keep(SAMPLES_KEY, sample_surface, mesh, max_edge_for_gun(scene.gun))
     with stage("kinematics", clock, show_progress) as progress:
-        with SelfClearance(robot) as arm:  # strokes on branches where the arm keeps clear of itself
+        # strokes on branches where the arm keeps clear of itself and of the part, where one does
+        with ArmClearance(robot, mesh) as arm:
             joint_path = solve_toolpath(robot, planned.toolpath, self_clear=arm.clear)
         progress(1.0)
     on_stage("kinematics", joint_path)

@@ -35,7 +35,7 @@ def test_reachable_agrees_with_the_pose_solver(robot):
         pose[:3, 3] = c + 200.0 * n
         try:
             solve_pose(robot, pose)
-            expected = True
+            expected = pose[2, 3] >= placement.NOZZLE_FLOOR_MM  # and room for the gun above the floor
         except KinematicsError:
             expected = False
         assert ok == expected
