@@ -14,7 +14,6 @@ line-of-sight filter (`visible_only`) is left to the run, as it needs ray casts 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -76,7 +75,7 @@ def reachable(robot, centres_mm: np.ndarray, normals: np.ndarray, standoff_mm: f
     return np.any(np.all(ok & ~np.isnan(q), axis=2), axis=1) & high
 
 
-def _score_faces(areas: np.ndarray, mask: np.ndarray) -> np.ndarray:
+def _score_samples(areas: np.ndarray, mask: np.ndarray) -> np.ndarray:
     idx = np.flatnonzero(mask)
     if len(idx) <= SCORE_FACES:
         return idx
@@ -110,7 +109,7 @@ def choose_position(robot, mesh: trimesh.Trimesh, paint, standoff_mm: float, nam
             shift = np.array([near - lo[0], y0, bottom - lo[2]])
             moved = trimesh.Trimesh(mesh.vertices + shift, mesh.faces, process=False)
             mask = paint_mask(moved, groups, ("mesh",), no_rays, name)[source]
-            faces = _score_faces(areas, mask)
+            faces = _score_samples(areas, mask)
             if len(faces) == 0:
                 tried[key] = 0.0
             else:
@@ -182,12 +181,3 @@ def check_clear_at_home(scene: Scene, robot, mesh) -> None:
         raise GeometryError(f"{scene.source}: [part] position_mm = {[round(v, 3) for v in scene.part.position_mm]}: "
                             "the part intersects the robot at its home pose; move it out (or leave "
                             "position_mm out to have it placed)")
-
-
-def placement_text(scene: Scene, found: Placement | None) -> str:
-    """One line saying where the part is and how it got there."""
-    x, y, z = scene.part.position_mm
-    rx, ry, rz = (math.degrees(a) for a in scene.part.rotation_rad)
-    how = (f"auto: {found.reachable_fraction:.0%} of the faces to paint in reach, {found.candidates} "
-           f"positions tried" if found is not None else "as given")
-    return f"part at [{x:.0f}, {y:.0f}, {z:.0f}] mm, turned [{rx:.0f}, {ry:.0f}, {rz:.0f}] deg ({how})"

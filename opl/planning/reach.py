@@ -16,11 +16,6 @@ from opl.toolpath import Segment, ToolPath
 from opl.workers import Helper
 
 
-#: Every this many dense samples of a stroke's joint path the arm is checked against the part (the
-#: samples are at most 10 mm or 5 deg apart), and at its last one.
-CONTACT_STRIDE = 2
-
-
 class StrokeReach:
     """The reach test of a scene's robot: `check(stroke)` is "" when the robot's IK
     (opl.robot.joint_path.solve_toolpath) reaches the whole stroke on one branch within the joint limits
@@ -29,11 +24,11 @@ class StrokeReach:
     "unreachable" or "contact". Called, it says whether the check passed."""
 
     def __init__(self, robot, part_mesh=None):
-        from opl.robot.collision import ClearanceChecker, shared_self_clearance
+        from opl.robot.collision import ArmClearance, shared_self_clearance
 
         self.robot = robot
         self.arm = shared_self_clearance(robot)
-        self.checker = None if part_mesh is None else ClearanceChecker(robot, part_mesh=part_mesh, floor=True)
+        self.clearance = None if part_mesh is None else ArmClearance(robot, part_mesh, arm=self.arm)
 
     def check(self, stroke: Stroke) -> str:
         from opl.errors import KinematicsError
@@ -46,11 +41,8 @@ class StrokeReach:
             return "unreachable"
         if jp.unreachable:
             return "unreachable"
-        if self.checker is not None:
-            q = jp.segments[0].q
-            for k in [*range(0, len(q) - 1, CONTACT_STRIDE), len(q) - 1]:
-                if self.checker.in_contact(q[k]):
-                    return "contact"
+        if self.clearance is not None and self.clearance.touches_obstacle(jp.segments[0].q):
+            return "contact"
         return ""
 
     def __call__(self, stroke: Stroke) -> bool:
@@ -80,8 +72,8 @@ class ReachFix:
     dropped: bool = False  # reachable only with the arm touching the part: left out of the program
 
 
-def _reaches(stroke: Stroke, reach) -> str:
-    return reach.check(stroke) if hasattr(reach, "check") else ("" if reach(stroke) else "unreachable")
+def _reaches(stroke: Stroke, reach: StrokeReach) -> str:
+    return reach.check(stroke)
 
 
 def reachable_rasters(rasters: tuple[PatchRaster, ...], reach, part: Part, tree, scene: Scene,

@@ -250,12 +250,16 @@ class SelfClearance:
 
 class ArmClearance:
     """`clear(q)`: whether the arm keeps clear of itself, the part and the floor (within the margin) at the
-    configurations q (m, 6) rad, every `stride`-th and the last; for the IK's branch choice of a whole
-    program, so that a stroke runs on a branch that does not take the arm through the part where one
-    exists. A context manager."""
+    configurations q (m, 6) rad; for the IK's branch choice of a whole program, so that a stroke runs on
+    a branch that does not take the arm through the part where one exists. `touches_obstacle(q)`: the
+    part and floor half alone. The obstacles are checked at every `stride`-th configuration and the last
+    (a stroke's dense samples are at most 10 mm or 5 deg apart). arm: a SelfClearance to use (default: one
+    of its own, closed with this one). A context manager."""
 
-    def __init__(self, robot: RobotModel, part_mesh, margin_mm: float = DEFAULT_MARGIN_MM, stride: int = 2):
-        self.arm = SelfClearance(robot, margin_mm)
+    def __init__(self, robot: RobotModel, part_mesh, margin_mm: float = DEFAULT_MARGIN_MM, stride: int = 2,
+                 arm: "SelfClearance | None" = None):
+        self._own_arm = arm is None
+        self.arm = SelfClearance(robot, margin_mm) if arm is None else arm
         self.part = ClearanceChecker(robot, part_mesh=part_mesh, floor=True, margin_mm=margin_mm)
         self.stride = max(1, int(stride))
 
@@ -263,15 +267,17 @@ class ArmClearance:
         return self
 
     def __exit__(self, *exc) -> None:
-        self.arm.checker.close()
+        if self._own_arm:
+            self.arm.checker.close()
         self.part.close()
 
-    def clear(self, q) -> bool:
+    def touches_obstacle(self, q) -> bool:
         q = np.atleast_2d(np.asarray(q, dtype=float))
-        if not self.arm.clear(q):
-            return False
         picks = [*range(0, len(q) - 1, self.stride), len(q) - 1]
-        return not any(self.part.in_contact(q[k]) for k in picks)
+        return any(self.part.in_contact(q[k]) for k in picks)
+
+    def clear(self, q) -> bool:
+        return self.arm.clear(q) and not self.touches_obstacle(q)
 
 
 _SHARED: dict = {}
