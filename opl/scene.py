@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from opl.errors import ConfigError
-from opl.gun.models import GUN_PRESETS, MODEL_KINDS, EllipticalBetaGun, GunModel, ParabolicGun
+from opl.gun.models import GUN_PRESETS, MODEL_KINDS, EllipticalBetaGun, GunModel
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb")
 UNITS_MM = {"mm": 1.0, "m": 1000.0}

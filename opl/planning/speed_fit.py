@@ -8,7 +8,6 @@ opl.planning.film_model.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np

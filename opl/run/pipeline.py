@@ -7,14 +7,13 @@ returns a `RunResult` holding every stage's value; nothing is written here (see 
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 
 import numpy as np
 
 from opl.coating.engine import simulate_coating
 from opl.coating.film import CoatingMap, FilmFrames
 from opl.coating.record import SprayRecord, coating_sum, record_cuts, split_record
-from opl.errors import ConfigError, KinematicsError, TimingError
+from opl.errors import KinematicsError, TimingError
 from opl.robot.model import pose_matrix, robot_for
 from opl.planning.assemble import Clearance, build_toolpath
 from opl.planning.planner import Plan, plan

@@ -1,7 +1,6 @@
 """Bad input across the CLI: exit code 2, one line naming the file/key/item and its value, and the output
 folder left exactly as it was (an earlier run's files intact, nothing new or half-written)."""
 
-import shutil
 
 import numpy as np
 import pytest
