@@ -63,8 +63,8 @@ class PartSpec:
     mesh_path: absolute path. units: "mm" or "m" (the mesh file's length unit). scale: extra factor.
     Placement: world = R(rotation_rad, extrinsic x-y-z) @ (mesh * unit * scale) + position_mm.
     position_mm None: "auto", to be chosen for the robot (`opl.planning.placement.place_part`), which
-    sets it and keeps auto_position True. drop_degenerate_faces: drop zero-area faces instead of
-    rejecting the mesh.
+    sets it and keeps auto_position True. drop_degenerate_faces: drop zero-area faces (they carry no
+    area to paint) instead of rejecting the mesh.
     """
 
     mesh_path: Path
@@ -73,7 +73,7 @@ class PartSpec:
     position_mm: tuple[float, float, float] | None = (0.0, 0.0, 0.0)
     rotation_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
     paint: PaintSpec = field(default_factory=PaintSpec)
-    drop_degenerate_faces: bool = False
+    drop_degenerate_faces: bool = True
     auto_position: bool = False
 
     @property
@@ -377,7 +377,7 @@ def _parse_part(t: _Table, base_dir: Path) -> PartSpec:
         auto_position=auto,
         rotation_rad=tuple(math.radians(a) for a in t.vector("rotation_deg", (0.0, 0.0, 0.0))),
         paint=_parse_paint(t.table("paint")),
-        drop_degenerate_faces=t.boolean("drop_degenerate_faces", False),
+        drop_degenerate_faces=t.boolean("drop_degenerate_faces", True),
     )
     t.close()
     return spec

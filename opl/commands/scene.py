@@ -62,7 +62,7 @@ def guess_units(largest_extent: float) -> tuple[str, str]:
 
 def scene_text(mesh_path: Path, scene_path: Path) -> tuple[str, str]:
     """The scene file's text for the mesh and where the scene goes, and the units line's note."""
-    from opl.geometry.part import read_mesh
+    from opl.geometry.part import degenerate_faces, read_mesh
     from opl.robot.model import URDF_PATH
 
     raw = read_mesh(mesh_path)
@@ -70,11 +70,10 @@ def scene_text(mesh_path: Path, scene_path: Path) -> tuple[str, str]:
     if not extent > 0:
         raise ConfigError(f"{mesh_path}: the mesh has no extent (no vertices, or all at one point)")
     units, why = guess_units(extent)
-    v = np.asarray(raw.vertices, dtype=float)
-    f = np.asarray(raw.faces, dtype=np.int64)
-    zero = int((np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1) == 0).sum())
-    degenerate = (f"\ndrop_degenerate_faces = true   # the mesh has {zero} zero-area face(s): left out"
-                  if zero else "")
+    zero = int(degenerate_faces(raw.vertices, raw.faces).sum())
+    # the default, written out where it acts so that the scene says what loading does to this mesh
+    degenerate = (f"\ndrop_degenerate_faces = true   # the default: the mesh's {zero} zero-area face(s) are "
+                  f"left out (false: reject the mesh)" if zero else "")
     base = scene_path.resolve().parent
 
     def where(path: Path) -> str:  # relative to the scene where that stays short, else absolute

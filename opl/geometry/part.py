@@ -2,9 +2,10 @@
 
 `read_mesh(path)` is the only reader (trimesh; obj, stl, ply, glb). An OBJ's `o` objects and a GLB's
 nodes become face groups; a single-mesh file is one group named after the file's stem. `build_part`
-is pure: it checks the raw mesh (empty, non-finite, out-of-range indices, degenerate faces, an
-implausible size for the declared units), places it in the world, merges duplicate vertices and works
-out which faces are painted (opl.scene.PaintSpec). `load_part(scene)` = read + build.
+is pure: it checks the raw mesh (empty, non-finite, out-of-range indices, an implausible size for the
+declared units), drops zero-area faces (unless `[part] drop_degenerate_faces = false`), places it in the
+world, merges duplicate vertices and works out which faces are painted (opl.scene.PaintSpec).
+`load_part(scene)` = read + build.
 """
 
 from __future__ import annotations
@@ -42,7 +43,8 @@ class Part:
 
     mesh: trimesh.Trimesh, duplicate vertices merged, faces in file order. face_normals (f, 3) unit;
     face_areas_mm2 (f,); face_centers_mm (f, 3); face_group (f,) int into group_names; paint_mask (f,)
-    bool: faces to paint. source: the mesh file's name for messages.
+    bool: faces to paint. source: the mesh file's name for messages. degenerate_faces_dropped: zero-area
+    faces of the file left out.
     """
 
     mesh: trimesh.Trimesh
@@ -53,6 +55,7 @@ class Part:
     group_names: tuple[str, ...]
     paint_mask: np.ndarray
     source: str = "part"
+    degenerate_faces_dropped: int = 0
 
     @property
     def painted_faces(self) -> np.ndarray:
@@ -108,6 +111,17 @@ def read_mesh(path: str | Path) -> RawMesh:
 # ------------------------------------------------------------------------------------------- build
 
 
+def degenerate_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(f,) bool: faces of (nearly) zero area, relative to the square of the mesh's largest extent (any
+    length unit)."""
+    v = np.asarray(vertices, dtype=float)
+    f = np.asarray(faces, dtype=np.int64)
+    extent = float(np.ptp(v[np.unique(f)], axis=0).max()) if len(f) else 0.0
+    tri = v[f]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    return area <= DEGENERATE_AREA_FRACTION * extent**2
+
+
 def _check_raw(raw: RawMesh, spec: PartSpec, source: str) -> RawMesh:
     v = np.asarray(raw.vertices, dtype=float)
     f = np.asarray(raw.faces)
@@ -134,16 +148,13 @@ def _check_raw(raw: RawMesh, spec: PartSpec, source: str) -> RawMesh:
             f"{source}: largest extent {extent:.4g} mm (units = \"{spec.units}\", scale {spec.scale:g}) is "
             f"implausible for a part (want {lo:g} to {hi:g} mm){hint}"
         )
-    tri = v[f]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    scale_raw = extent / (spec.unit_mm * spec.scale)
-    degenerate = area <= DEGENERATE_AREA_FRACTION * scale_raw**2
+    degenerate = degenerate_faces(v, f)
     if degenerate.any():
         idx = np.flatnonzero(degenerate)
         if not spec.drop_degenerate_faces:
             raise GeometryError(
                 f"{source}: {len(idx)} degenerate faces (zero area; first: face {idx[0]}); fix the mesh or set "
-                f"[part] drop_degenerate_faces = true"
+                f"[part] drop_degenerate_faces = true (the default) to leave them out"
             )
         keep = ~degenerate
         if not keep.any():
@@ -207,7 +218,9 @@ def paint_mask(
 
 def build_part(raw: RawMesh, spec: PartSpec, source: str = "part") -> Part:
     """Check, place and mask a raw mesh (pure; see the module docstring)."""
-    raw = _check_raw(raw, spec, source)
+    checked = _check_raw(raw, spec, source)
+    dropped = len(raw.faces) - len(checked.faces)
+    raw = checked
     world = place_vertices(raw.vertices, spec)
     mesh = trimesh.Trimesh(world, np.asarray(raw.faces, dtype=np.int64), process=True, validate=False)
     if len(mesh.faces) != len(raw.faces):  # merging never drops faces; guard the face-group alignment
@@ -224,6 +237,7 @@ def build_part(raw: RawMesh, spec: PartSpec, source: str = "part") -> Part:
         group_names=raw.group_names,
         paint_mask=mask,
         source=source,
+        degenerate_faces_dropped=dropped,
     )
 
 

@@ -140,6 +140,10 @@ def build_report(result) -> dict:
             "to_paint_area_mm2": _f(plan.part.face_areas_mm2[painted].sum()),
             "covered_area_mm2": _f(plan.part.face_areas_mm2[covered].sum()),
         },
+        # what loading changed in the file's mesh (opl.geometry.part.build_part)
+        "mesh": {
+            "degenerate_faces_dropped": int(plan.part.degenerate_faces_dropped),
+        },
         "patches": patches,
         "skipped_patches": [{"patch": int(i), "reason": why} for i, why in plan.skipped],
         "sequence": [

@@ -81,14 +81,19 @@ def test_non_finite_vertex():
         build_part(RawMesh(v, np.asarray(m.faces), np.zeros(len(m.faces), int), ("m",)), spec(), "t.obj")
 
 
-def test_degenerate_faces_rejected_or_dropped():
+def test_degenerate_faces_dropped_by_default_or_rejected():
     m = box_mesh()
-    f = np.vstack([m.faces, [[0, 0, 1]]])
-    raw = RawMesh(np.asarray(m.vertices), f, np.zeros(len(f), int), ("m",))
-    with pytest.raises(GeometryError, match=r"t.obj: 1 degenerate faces .*drop_degenerate_faces = true"):
-        build_part(raw, spec(), "t.obj")
-    p = build_part(raw, spec(drop_degenerate_faces=True), "t.obj")
-    assert p.n_faces == len(m.faces)
+    # a repeated corner and three corners on one line: both zero area, as exports carry them
+    f = np.vstack([m.faces[:5], [[0, 0, 1]], m.faces[5:], [[0, 1, 1]]])
+    raw = RawMesh(np.asarray(m.vertices), f, np.arange(len(f)) % 2, ("a", "b"))
+    p = build_part(raw, spec(), "t.obj")
+    assert p.n_faces == len(m.faces) and p.degenerate_faces_dropped == 2
+    assert np.array_equal(p.mesh.faces, m.faces)  # the rest as read, in file order
+    assert np.array_equal(p.face_group, np.delete(np.arange(len(f)) % 2, [5, len(f) - 1]))
+    assert build_part(raw_of(m), spec(), "t.obj").degenerate_faces_dropped == 0
+    with pytest.raises(GeometryError, match=r"^t.obj: 2 degenerate faces \(zero area; first: face 5\); .*"
+                                            r"drop_degenerate_faces = true \(the default\)"):
+        build_part(raw, spec(drop_degenerate_faces=False), "t.obj")
 
 
 @pytest.mark.parametrize("units, scale, hint", [("mm", 0.001, 'units = "m"'), ("m", 1.0, 'units = "mm"')])

@@ -122,5 +122,5 @@ def test_scene_new_leaves_out_zero_area_faces_and_says_so(tmp_path):
                                         + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces))
     assert main(["scene", "new", str(tmp_path / "plate.obj")]) == 0
     text = (tmp_path / "plate.toml").read_text()
-    assert "drop_degenerate_faces = true   # the mesh has 1 zero-area face(s)" in text
+    assert "drop_degenerate_faces = true   # the default: the mesh's 1 zero-area face(s) are left out" in text
     assert load_scene(tmp_path / "plate.toml").part.drop_degenerate_faces
