@@ -64,7 +64,8 @@ class PartSpec:
     Placement: world = R(rotation_rad, extrinsic x-y-z) @ (mesh * unit * scale) + position_mm.
     position_mm None: "auto", to be chosen for the robot (`opl.planning.placement.place_part`), which
     sets it and keeps auto_position True. drop_degenerate_faces: drop zero-area faces (they carry no
-    area to paint) instead of rejecting the mesh.
+    area to paint) instead of rejecting the mesh. orient_faces: make the winding consistent, closed bodies
+    outward and open sheets toward the view point (opl.geometry.orientation) instead of keeping the file's.
     """
 
     mesh_path: Path
@@ -74,6 +75,7 @@ class PartSpec:
     rotation_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
     paint: PaintSpec = field(default_factory=PaintSpec)
     drop_degenerate_faces: bool = True
+    orient_faces: bool = True
     auto_position: bool = False
 
     @property
@@ -378,6 +380,7 @@ def _parse_part(t: _Table, base_dir: Path) -> PartSpec:
         rotation_rad=tuple(math.radians(a) for a in t.vector("rotation_deg", (0.0, 0.0, 0.0))),
         paint=_parse_paint(t.table("paint")),
         drop_degenerate_faces=t.boolean("drop_degenerate_faces", True),
+        orient_faces=t.boolean("orient_faces", True),
     )
     t.close()
     return spec

@@ -4,7 +4,8 @@
 nodes become face groups; a single-mesh file is one group named after the file's stem. `build_part`
 is pure: it checks the raw mesh (empty, non-finite, out-of-range indices, an implausible size for the
 declared units), drops zero-area faces (unless `[part] drop_degenerate_faces = false`), places it in the
-world, merges duplicate vertices and works out which faces are painted (opl.scene.PaintSpec).
+world, merges duplicate vertices, orients the faces (opl.geometry.orientation: consistent winding, closed
+bodies outward, open sheets toward the robot) and works out which faces are painted (opl.scene.PaintSpec).
 `load_part(scene)` = read + build.
 """
 
@@ -18,6 +19,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from opl.errors import ConfigError, GeometryError
+from opl.geometry.orientation import orient_faces
 from opl.scene import PaintSpec, PartSpec, Scene
 
 #: Plausible largest extent of a part, mm. Outside it the declared units are probably wrong.
@@ -44,7 +46,7 @@ class Part:
     mesh: trimesh.Trimesh, duplicate vertices merged, faces in file order. face_normals (f, 3) unit;
     face_areas_mm2 (f,); face_centers_mm (f, 3); face_group (f,) int into group_names; paint_mask (f,)
     bool: faces to paint. source: the mesh file's name for messages. degenerate_faces_dropped: zero-area
-    faces of the file left out.
+    faces of the file left out; flipped_faces: faces whose winding was reversed relative to the file.
     """
 
     mesh: trimesh.Trimesh
@@ -56,6 +58,7 @@ class Part:
     paint_mask: np.ndarray
     source: str = "part"
     degenerate_faces_dropped: int = 0
+    flipped_faces: int = 0
 
     @property
     def painted_faces(self) -> np.ndarray:
@@ -217,7 +220,7 @@ def paint_mask(
 
 
 def build_part(raw: RawMesh, spec: PartSpec, source: str = "part") -> Part:
-    """Check, place and mask a raw mesh (pure; see the module docstring)."""
+    """Check, place, orient and mask a raw mesh (pure; see the module docstring)."""
     checked = _check_raw(raw, spec, source)
     dropped = len(raw.faces) - len(checked.faces)
     raw = checked
@@ -225,6 +228,13 @@ def build_part(raw: RawMesh, spec: PartSpec, source: str = "part") -> Part:
     mesh = trimesh.Trimesh(world, np.asarray(raw.faces, dtype=np.int64), process=True, validate=False)
     if len(mesh.faces) != len(raw.faces):  # merging never drops faces; guard the face-group alignment
         raise GeometryError(f"{source}: {len(raw.faces) - len(mesh.faces)} faces lost while merging vertices")
+    flipped = 0
+    if spec.orient_faces:
+        # before the paint mask: its facing and view-point filters read the normals
+        orientation = orient_faces(mesh, view_point_mm=spec.paint.view_point_mm, facing=spec.paint.facing)
+        flipped = orientation.flipped_count
+        if flipped:  # a mesh that needs no flip stays the same object, byte for byte
+            mesh = trimesh.Trimesh(np.asarray(mesh.vertices), orientation.faces, process=False, validate=False)
     mask = paint_mask(mesh, raw.face_group, raw.group_names, spec.paint, source)
     if not mask.any():
         raise GeometryError(f"{source}: no face passes the [part.paint] filters: nothing to paint")
@@ -238,12 +248,14 @@ def build_part(raw: RawMesh, spec: PartSpec, source: str = "part") -> Part:
         paint_mask=mask,
         source=source,
         degenerate_faces_dropped=dropped,
+        flipped_faces=flipped,
     )
 
 
 def part_from_mesh(mesh: trimesh.Trimesh, paint_mask_: np.ndarray | None = None, source: str = "mesh") -> Part:
-    """A Part from a mesh already in world mm (tests, generated shapes). paint_mask_ default: all faces."""
-    spec = PartSpec(mesh_path=Path(source))
+    """A Part from a mesh already in world mm (tests, generated shapes), its winding kept as given.
+    paint_mask_ default: all faces."""
+    spec = PartSpec(mesh_path=Path(source), orient_faces=False)
     raw = RawMesh(np.asarray(mesh.vertices, dtype=float), np.asarray(mesh.faces, dtype=np.int64),
                   np.zeros(len(mesh.faces), dtype=np.int64), ("mesh",))
     part = build_part(raw, spec, source)

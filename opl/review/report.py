@@ -143,6 +143,7 @@ def build_report(result) -> dict:
         # what loading changed in the file's mesh (opl.geometry.part.build_part)
         "mesh": {
             "degenerate_faces_dropped": int(plan.part.degenerate_faces_dropped),
+            "flipped_faces": int(plan.part.flipped_faces),
         },
         "patches": patches,
         "skipped_patches": [{"patch": int(i), "reason": why} for i, why in plan.skipped],

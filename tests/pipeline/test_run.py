@@ -36,7 +36,7 @@ def test_report_has_the_promised_fields_and_balances_paint(small_run):
     for key in ("target_mm", "tolerance", "mean_mm", "std_mm", "min_mm", "max_mm", "within_tolerance_area_fraction"):
         assert key in r["thickness"]
     assert "transition_length_mm" in r["sequencing"]
-    assert r["mesh"] == {"degenerate_faces_dropped": 0}  # the panel is clean as written
+    assert r["mesh"] == {"degenerate_faces_dropped": 0, "flipped_faces": 0}  # the panel is clean as written
     p = r["paint"]
     assert 0 < p["deposited_mm3"] <= p["sprayed_mm3"]
     assert p["transfer_efficiency"] == pytest.approx(p["deposited_mm3"] / p["sprayed_mm3"])

@@ -87,7 +87,7 @@ def test_degenerate_faces_dropped_by_default_or_rejected():
     f = np.vstack([m.faces[:5], [[0, 0, 1]], m.faces[5:], [[0, 1, 1]]])
     raw = RawMesh(np.asarray(m.vertices), f, np.arange(len(f)) % 2, ("a", "b"))
     p = build_part(raw, spec(), "t.obj")
-    assert p.n_faces == len(m.faces) and p.degenerate_faces_dropped == 2
+    assert p.n_faces == len(m.faces) and p.degenerate_faces_dropped == 2 and p.flipped_faces == 0
     assert np.array_equal(p.mesh.faces, m.faces)  # the rest as read, in file order
     assert np.array_equal(p.face_group, np.delete(np.arange(len(f)) % 2, [5, len(f) - 1]))
     assert build_part(raw_of(m), spec(), "t.obj").degenerate_faces_dropped == 0
