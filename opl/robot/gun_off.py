@@ -212,7 +212,72 @@ def _gap_route(item: tuple, robot: RobotModel, checker, lift_default: float) -> 
             chain, name, found = alt, alt_name, got
         if got == 0:
             break
+    if found and not (checker.in_contact(start[0]) or checker.in_contact(end[0])):
+        alt = _free_route(robot, checker, start, end, strokes, gap, lift_default)
+        if alt is not None:
+            got = _chain_contacts(checker, alt, limit=found)
+            if got < found:
+                chain, name, found = alt, "free path", got
     return name, chain, found
+
+
+# The free route's waypoints are put this close (rad, any joint) along its clear segments when the
+# chain through its corners alone, passed moving, comes within the margin.
+FREE_ROUTE_STEP_RAD = 0.15
+
+
+def _free_route(robot: RobotModel, checker, start, end, strokes: dict, gap: _Gap, lift: float) -> Chain | None:
+    """A chain along a free joint path (opl.robot.free_path) from the lifted end of the stroke before the
+    gap (or its end, or the start state, where the lifted point is not clear) to the lifted start of the
+    stroke after it, verified clear at CLEARANCE_CHECK_RATE_HZ; None if no clear chain is found."""
+    from opl.robot.free_path import densified, free_path
+
+    ends = []
+    if gap.before is not None:
+        s = strokes[gap.before]
+        ends.append((s, s.positions_mm[-1], s.rotations[-1], s.q[-1]))
+    if gap.after is not None:
+        s = strokes[gap.after]
+        ends.append((s, s.positions_mm[0], s.rotations[0], s.q[0]))
+    lifted = []
+    for s, p, r, q in ends:
+        sol = solve_waypoint(robot, p - lift * r[:, 2], r, q, prefer_branch=s.branch)
+        lifted.append(None if sol is None or checker.in_contact(sol[0]) else np.asarray(sol[0], dtype=float))
+    exit_ = lifted[0] if gap.before is not None else None
+    entry = lifted[-1] if gap.after is not None else None
+    tried = []
+    # from the lifted points first, then from the stroke ends themselves (a clear first edge there)
+    for a, b in ((exit_, entry), (None, None)):
+        qa = np.asarray(start[0], dtype=float) if a is None else a
+        qb = np.asarray(end[0], dtype=float) if b is None else b
+        if any(np.array_equal(qa, x) and np.array_equal(qb, y) for x, y in tried):
+            continue
+        tried.append((qa, qb))
+        path = free_path(checker.in_contact, qa, qb, robot.lower_rad, robot.upper_rad)
+        if path is None:
+            continue
+        # the path's points as waypoints, less the stroke ends themselves
+        lo, hi = (0 if a is not None else 1), (None if b is not None else -1)
+        # the corners passed moving (fastest), then points FREE_ROUTE_STEP_RAD apart passed moving, then
+        # the corners at rest with every leg on its straight, checked segment
+        for vias, pass_through, straight in ((path[lo:hi], True, False),
+                                             (densified(path, FREE_ROUTE_STEP_RAD)[lo:hi], True, False),
+                                             (path[lo:hi], False, True)):
+            chain = chain_moves(robot, start, vias, end, pass_through=pass_through, straight=straight)
+            if chain is not None and _chain_contacts(checker, chain, limit=0) == 0:
+                return chain
+    return None
+    inner = path[(0 if exit_ is not None else 1): (len(path) if entry is not None else len(path) - 1)]
+    step = FREE_ROUTE_STEP_RAD
+    for round_ in range(FREE_ROUTE_ROUNDS):
+        vias = inner if round_ == 0 else densified(path, step)[(0 if exit_ is not None else 1):
+                                                                 (None if entry is not None else -1)]
+        chain = chain_moves(robot, start, vias, end, pass_through=round_ == 0)
+        if chain is not None and _chain_contacts(checker, chain, limit=0) == 0:
+            return chain
+        if round_:
+            step *= 0.5
+    return None
 
 
 def _open_checker(robot: RobotModel, part_mesh, floor: bool, margin_mm: float):

@@ -72,8 +72,10 @@ def rest(q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return q, np.zeros(6), np.zeros(6)
 
 
-def _ruckig_input(robot: RobotModel, a, b) -> ruckig.InputParameter:
+def _ruckig_input(robot: RobotModel, a, b, straight: bool = False) -> ruckig.InputParameter:
     inp = ruckig.InputParameter(6)
+    if straight:  # every joint in the same phase: a rest-to-rest move is a straight joint segment
+        inp.synchronization = ruckig.Synchronization.Phase
     inp.current_position, inp.current_velocity, inp.current_acceleration = (list(map(float, x)) for x in a)
     inp.target_position, inp.target_velocity, inp.target_acceleration = (list(map(float, x)) for x in b)
     inp.max_velocity = list(robot.velocity_rad_s * TIMING_LIMIT_FRACTION)
@@ -82,23 +84,23 @@ def _ruckig_input(robot: RobotModel, a, b) -> ruckig.InputParameter:
     return inp
 
 
-def _ruckig_once(robot: RobotModel, start, target) -> Move | None:
+def _ruckig_once(robot: RobotModel, start, target, straight: bool = False) -> Move | None:
     traj = ruckig.Trajectory(6)
     try:
-        result = ruckig.Ruckig(6).calculate(_ruckig_input(robot, start, target), traj)
+        result = ruckig.Ruckig(6).calculate(_ruckig_input(robot, start, target, straight), traj)
     except ruckig.RuckigError:
         return None
     if result not in _RUCKIG_OK:
         return None
-    move = Move(traj, (robot, start, target))
+    move = Move(traj, (robot, start, target, straight))
     lo, hi = move.extrema()
     if np.any(lo < robot.lower_rad - 1e-9) or np.any(hi > robot.upper_rad + 1e-9):
         return None
     return move
 
 
-def _recomputed(robot: RobotModel, start, target) -> Move:
-    move = _ruckig_once(robot, start, target)
+def _recomputed(robot: RobotModel, start, target, straight: bool = False) -> Move:
+    move = _ruckig_once(robot, start, target, straight)
     if move is None:  # cannot happen for inputs that gave a move before
         raise RuntimeError("ruckig found no move for inputs it solved before")
     return move
@@ -113,12 +115,13 @@ def _clip_state(robot: RobotModel, state, zero_acceleration: bool = False):
     return q, np.clip(qd, -vmax, vmax), qdd
 
 
-def ruckig_move(robot: RobotModel, start, target) -> Move | None:
+def ruckig_move(robot: RobotModel, start, target, straight: bool = False) -> Move | None:
     """Jerk-limited move between joint states (q, qd, qdd) (each (6,)), or None if ruckig finds none or
-    the move would leave the joint position limits. Retries with zero end accelerations."""
-    move = _ruckig_once(robot, _clip_state(robot, start), _clip_state(robot, target))
+    the move would leave the joint position limits. Retries with zero end accelerations. straight: the
+    joints phase-synchronised, so that a move between two rests keeps to the straight joint segment."""
+    move = _ruckig_once(robot, _clip_state(robot, start), _clip_state(robot, target), straight)
     if move is None and (np.any(start[2]) or np.any(target[2])):
-        move = _ruckig_once(robot, _clip_state(robot, start, True), _clip_state(robot, target, True))
+        move = _ruckig_once(robot, _clip_state(robot, start, True), _clip_state(robot, target, True), straight)
     return move
 
 
@@ -150,10 +153,10 @@ class Chain:
         return q, qd, qdd
 
 
-def _legs(robot: RobotModel, states: list) -> list[Move] | None:
+def _legs(robot: RobotModel, states: list, straight: bool = False) -> list[Move] | None:
     legs = []
     for a, b in zip(states[:-1], states[1:]):
-        m = ruckig_move(robot, a, b)
+        m = ruckig_move(robot, a, b, straight)
         if m is None:
             return None
         legs.append(m)
@@ -239,12 +242,15 @@ def _search_velocities(robot: RobotModel, start, wps: np.ndarray, target, v0: np
     return legs, v
 
 
-def chain_moves(robot: RobotModel, start, waypoints, target, pass_through: bool = True) -> Chain | None:
+def chain_moves(robot: RobotModel, start, waypoints, target, pass_through: bool = True,
+                straight: bool = False) -> Chain | None:
     """The fastest verified chain from `start` through `waypoints` (k, 6) to `target` (module docstring),
-    or None if no leg sequence exists even with the waypoints visited at rest."""
+    or None if no leg sequence exists even with the waypoints visited at rest. straight: the legs
+    phase-synchronised (`ruckig_move`); with pass_through False, the legs between waypoints then keep to
+    the straight joint segments between them."""
     wps = np.asarray(waypoints, dtype=float).reshape(-1, 6)
     points = np.vstack([np.asarray(start[0], dtype=float)[None], wps, np.asarray(target[0], dtype=float)[None]])
-    legs = _legs(robot, [start] + [rest(q) for q in wps] + [target])
+    legs = _legs(robot, [start] + [rest(q) for q in wps] + [target], straight)
     if legs is None:
         return None
     best = Chain(tuple(legs), np.zeros((len(wps), 6)))

@@ -38,6 +38,9 @@ from opl.robot.stroke_timing import _shortfalls, time_stroke
 from opl.robot.trajectory import JointTrajectory, SkippedStroke, _sample
 
 DEFAULT_SAMPLE_RATE_HZ = 250.0
+# Every how many of a stroke's joint-path configurations (at most 10 mm or 5 deg apart) are checked for
+# contact before it is timed (and the last).
+STROKE_CHECK_STRIDE = 2
 
 
 # --------------------------------------------------------------------------------------------------
@@ -88,7 +91,47 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
     if strokes and target_end is None:
         moving[len(strokes) - 1][1] = 0.0
     timed, skipped = {}, []
+    checker = None
+    if check:
+        from opl.robot.collision import ClearanceChecker  # PyBullet only where obstacles are checked
+
+        checker = ClearanceChecker(robot, part_mesh=part_mesh, floor=use_floor, margin_mm=margin_mm,
+                                   self_collision=True)
+    try:
+        return _timed_program(robot, strokes, gaps, q_start, target_end, moving, timed, skipped, checker,
+                              part_mesh, use_floor, margin_mm, map, sample_rate_hz)
+    finally:
+        if checker is not None:
+            checker.close()
+
+
+def _stroke_contact(checker, seg, stride: int = STROKE_CHECK_STRIDE) -> str:
+    """Why a stroke's joint path cannot be run for contact ("" if it keeps clear): the first of every
+    `stride`-th configuration (and the last) with a link within the checker's margin of an obstacle."""
+    q = np.asarray(seg.q, dtype=float)
+    for k in [*range(0, len(q) - 1, stride), len(q) - 1]:
+        if checker.in_contact(q[k]):
+            found = checker.contacts(q[k])
+            what = "an obstacle" if not found else (
+                f"itself ({found[0].obstacle[5:]})" if found[0].obstacle.startswith("self:") else f"the {found[0].obstacle}")
+            link = f" ({found[0].link})" if found else ""
+            return (f"the arm{link} would come within {checker.margin_mm:.0f} mm of {what} at "
+                    f"{float(seg.arc_mm[k]):.0f} mm along it")
+    return ""
+
+
+def _timed_program(robot, strokes, gaps, q_start, target_end, moving, timed, skipped, checker, part_mesh,
+                   use_floor, margin_mm, map, sample_rate_hz) -> JointTrajectory:
+    """The body of `time_joint_path` from the strokes' timing on (`checker`: the open ClearanceChecker
+    where obstacles are checked, else None)."""
+    touching = set()
     for k in range(len(strokes)):
+        why = "" if checker is None else _stroke_contact(checker, strokes[k])
+        if why:  # never run through the part: the stroke is left out and its ends are not passed either
+            seg = strokes[k]
+            skipped.append(SkippedStroke(seg.patch, seg.stroke, float(seg.arc_mm[-1]), why))
+            touching.add(k)
+            continue
         try:
             timed[k] = time_stroke(robot, strokes[k], *moving[k])
         except TimingError as exc:  # one stroke that cannot be timed never ends the run: it is left out
@@ -96,7 +139,7 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
             skipped.append(SkippedStroke(seg.patch, seg.stroke, float(seg.arc_mm[-1]),
                                          str(exc).split(": ", 1)[-1]))
     if skipped:
-        strokes, gaps, timed, moving = _without(strokes, gaps, timed, moving)
+        strokes, gaps, timed, moving = _without(strokes, gaps, timed, moving, touching)
         if strokes and target_end is None and moving[len(strokes) - 1][1] > 0.0:  # the program ends at rest
             moving[len(strokes) - 1][1] = 0.0
             timed[len(strokes) - 1] = time_stroke(robot, strokes[-1], *moving[len(strokes) - 1])
@@ -107,41 +150,28 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
         end = target_end if gap.after is None else timed[gap.after].state(False)
         return start, end
 
-    chains: dict[int, Chain] = {}
-    retry = False
-    for attempt in range(12 * len(gaps) + 2):  # each retry slows one join; a stroke end has ~6 steps to rest
-        chains, retry = {}, False
-        for g, gap in enumerate(gaps):
-            start, end = ends(g)
-            if end is None:
-                continue
-            chain = chain_moves(robot, start, [v[0] for v in gap.vias], end)
-            if chain is None:
-                # Fall back to stopping at the join: re-time the neighbouring strokes to end/start at rest.
-                changed = False
-                for kk, side in ((gap.before, 1), (gap.after, 0)):
-                    if kk is not None and moving[kk][side] > 0.0:
-                        moving[kk][side] = 0.5 * moving[kk][side] if moving[kk][side] > 0.1 else 0.0
-                        timed[kk] = time_stroke(robot, strokes[kk], *moving[kk])
-                        changed = True
-                if not changed:
-                    raise TimingError(f"no jerk-limited move found from {np.round(start[0], 3).tolist()} rad "
-                                      f"through {len(gap.vias)} waypoints to {np.round(end[0], 3).tolist()} rad")
-                retry = True
-                break
-            chains[g] = chain
-        if not retry:
-            break
-    if retry:
-        raise TimingError("no jerk-limited moves join the strokes even with every join slowed to rest")
+    chains = _join(robot, strokes, gaps, timed, moving, ends, range(len(gaps)))
     routes, found = {g: "planned" for g in chains}, {}
-    if check and chains:
-        from opl.robot.collision import ClearanceChecker  # PyBullet only where obstacles are checked
-
-        with ClearanceChecker(robot, part_mesh=part_mesh, floor=use_floor, margin_mm=margin_mm,
-                              self_collision=True) as checker:
-            routes, found = _clear_moves(robot, checker, chains, ends, strokes, gaps, part_mesh, use_floor,
-                                         margin_mm, map)
+    if checker is not None and chains:
+        routes, found = _clear_moves(robot, checker, chains, ends, strokes, gaps, part_mesh, use_floor,
+                                     margin_mm, map)
+        # A stroke that runs into a gap at speed can carry the arm into the part before any route can turn
+        # it away: where no route cleared a gap, the strokes around it are joined at rest and it is routed again.
+        touched = set()
+        for g in (g for g, n in found.items() if n):
+            for kk, side in ((gaps[g].before, 1), (gaps[g].after, 0)):
+                if kk is not None and moving[kk][side] > 0.0:
+                    moving[kk][side] = 0.0
+                    touched.add(kk)
+        for kk in touched:
+            timed[kk] = time_stroke(robot, strokes[kk], *moving[kk])
+        again = [g for g in chains if gaps[g].before in touched or gaps[g].after in touched]
+        if again:
+            redo = _join(robot, strokes, gaps, timed, moving, ends, again)
+            r2, f2 = _clear_moves(robot, checker, redo, ends, strokes, gaps, part_mesh, use_floor, margin_mm, map)
+            chains.update(redo)
+            routes.update(r2)
+            found.update(f2)
     pieces: list = []
     reports: list[GunOffMove] = []
     clock = 0.0
@@ -164,18 +194,51 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
     return _sample(robot, pieces, q_start, sample_rate_hz, shortfalls, tuple(reports), skipped)
 
 
-def _without(strokes: list, gaps: list, timed: dict, moving: dict):
+def _join(robot: RobotModel, strokes: list, gaps: list, timed: dict, moving: dict, ends, which) -> dict[int, Chain]:
+    """The gun-off chains of the gaps `which` through their waypoints (`chain_moves`). Where no chain can
+    join two strokes at speed, the join is slowed (halved, down to rest) and the strokes re-timed (in
+    `timed` and `moving`); raises TimingError if even joins at rest give none."""
+    which = list(which)
+    for attempt in range(12 * len(which) + 2):  # each retry slows one join; a stroke end has ~6 steps to rest
+        chains, retry = {}, False
+        for g in which:
+            gap = gaps[g]
+            start, end = ends(g)
+            if end is None:
+                continue
+            chain = chain_moves(robot, start, [v[0] for v in gap.vias], end)
+            if chain is None:
+                # Fall back to stopping at the join: re-time the neighbouring strokes to end/start at rest.
+                changed = False
+                for kk, side in ((gap.before, 1), (gap.after, 0)):
+                    if kk is not None and moving[kk][side] > 0.0:
+                        moving[kk][side] = 0.5 * moving[kk][side] if moving[kk][side] > 0.1 else 0.0
+                        timed[kk] = time_stroke(robot, strokes[kk], *moving[kk])
+                        changed = True
+                if not changed:
+                    raise TimingError(f"no jerk-limited move found from {np.round(start[0], 3).tolist()} rad "
+                                      f"through {len(gap.vias)} waypoints to {np.round(end[0], 3).tolist()} rad")
+                retry = True
+                break
+            chains[g] = chain
+        if not retry:
+            return chains
+    raise TimingError("no jerk-limited moves join the strokes even with every join slowed to rest")
+
+
+def _without(strokes: list, gaps: list, timed: dict, moving: dict, touching: set = frozenset()):
     """The program less the strokes that have no timing: the gaps on either side of each become one,
-    through the stroke's first and last poses with the gun off. Returns (strokes, gaps, timed, moving),
-    re-indexed."""
+    through the stroke's first and last poses with the gun off (not for the strokes in `touching`, whose
+    poses bring the arm into the part). Returns (strokes, gaps, timed, moving), re-indexed."""
     keep = [k for k in range(len(strokes)) if k in timed]
     new_index = {k: i for i, k in enumerate(keep)}
     merged: list[_Gap] = []
     for gap in gaps:
         if merged and gap.before is not None and gap.before not in timed:
             seg = strokes[gap.before]
-            ends = [(np.asarray(seg.q[j], dtype=float), seg.positions_mm[j], seg.rotations[j], seg.segment_index)
-                    for j in (0, -1)]
+            ends = [] if gap.before in touching else [
+                (np.asarray(seg.q[j], dtype=float), seg.positions_mm[j], seg.rotations[j], seg.segment_index)
+                for j in (0, -1)]
             merged[-1].vias += ends + gap.vias
             merged[-1].after = gap.after
         else:

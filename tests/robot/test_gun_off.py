@@ -123,14 +123,46 @@ def test_transition_over_an_obstacle_box_has_no_contact(robot, lifted):
     assert between[:, 2].min() > 820.0  # over the box
 
 
-def test_an_unavoidable_contact_is_reported(robot, lifted):
+def test_a_pillar_no_lift_clears_is_passed_around_on_a_free_path(robot, lifted):
     _, jp, _ = lifted
-    tall = _table_with_box(box_top_mm=1900.0)  # no lift and not the home pose clears a 1.4 m wall
+    tall = _table_with_box(box_top_mm=1900.0)  # no lift and not the home pose clears a 1.4 m pillar
     tr = time_joint_path(robot, jp, part_mesh=tall)
     move = tr.moves[1]
-    assert move.checked and move.contact_samples > 0
+    assert move.checked and move.route == "free path" and move.contact_samples == 0
+    # (the home pose itself touches a pillar this tall: only the move between the strokes is checked)
+    inside = (tr.time_s >= move.start_s) & (tr.time_s <= move.start_s + move.duration_s)
+    report = check_collisions(robot, tr.time_s[inside], tr.q[inside], part_mesh=tall)
+    assert report.ok, report.summary()
+    between = tr.tcp_position_mm[np.abs(tr.tcp_position_mm[:, 1]) < 150.0]
+    assert len(between) and between[:, 2].max() < 1900.0  # around the pillar, not over it
+    assert np.all(np.abs(tr.qd) <= robot.velocity_rad_s * (1 + TOL))
+    assert np.all(np.abs(tr.qdd) <= robot.acceleration_rad_s2 * (1 + TOL))
+
+
+def test_an_unavoidable_contact_is_reported(robot, lifted, monkeypatch):
+    import opl.robot.free_path as free_path
+
+    _, jp, _ = lifted
+    monkeypatch.setattr(free_path, "MAX_NODES", 2)  # a search too short to get round the pillar
+    tall = _table_with_box(box_top_mm=1900.0)
+    tr = time_joint_path(robot, jp, part_mesh=tall)
+    move = tr.moves[1]
+    assert move.checked and move.contact_samples > 0 and move.route != "free path"
     assert "samples within the margin" in move.message
     assert np.all(np.abs(tr.qd) <= robot.velocity_rad_s * (1 + TOL))
+
+
+def test_a_stroke_that_brings_the_gun_into_the_part_is_left_out(robot, lifted):
+    _, jp, _ = lifted
+    block = trimesh.creation.box(extents=(300.0, 340.0, 300.0))  # under stroke a, up past its nozzle
+    block.apply_translation((1100.0, -400.0, 560.0))
+    tr = time_joint_path(robot, jp, part_mesh=block)
+    (skipped,) = tr.skipped
+    assert (skipped.patch, skipped.stroke) == (0, 0)
+    assert "would come within 10 mm of the part" in skipped.reason
+    assert not np.any(tr.gun_on & (tr.patch == 0)) and np.any(tr.gun_on & (tr.patch == 1))
+    report = check_collisions(robot, tr.time_s, tr.q, part_mesh=block)
+    assert report.ok, report.summary()
 
 
 def test_a_lifted_turn_passes_its_midpoint_and_a_flat_turn_does_not(robot):
