@@ -42,7 +42,8 @@ Columns, from each run's report.json (and the scene):
 - cyc/bnd: the cycle over the mass-balance bound target x area / gun flux (the shortest gun-on time that
   could lay the target film on the area with every sprayed mm^3 landing on it). The flux is the preset's
   `flux_mm3_s()`; the report's paint.sprayed_mm3 / gun_on_time_s is the same number.
-- unr: unreachable strokes. v/a: trajectory samples over the joint velocity / acceleration limits.
+- unr: unreachable strokes. q/v/a: trajectory samples over the joint position / velocity / acceleration
+  limits.
 - contacts: collision contacts within the report's margin (the arm with the part, the cell and itself).
 - track: the largest tracking error, mm. wall: the run's wall time, s (start-up and outputs included).
 
@@ -268,19 +269,20 @@ def figures(o: Outcome, flux: float) -> dict:
         "unreachable": len(r["unreachable_strokes"]),
         "over_v": sampled["samples_over_velocity_limit"],
         "over_a": sampled["samples_over_acceleration_limit"],
+        "over_q": sampled.get("samples_over_position_limit", 0),
         "contacts": r["collisions"]["count"],
         "track_mm": r["tracking_error"]["max_mm"],
     }
 
 
 HEADER = (f"{'part':<19} {'scale':>8} {'faces':>6} {'area m2':>8} {'within':>7} {'below':>6} {'above':>6} "
-          f"{'TE':>5} {'cycle':>6} {'cyc/bnd':>7} {'unr':>4} {'v/a':>7} {'contacts':>8} {'track':>7} "
+          f"{'TE':>5} {'cycle':>6} {'cyc/bnd':>7} {'unr':>4} {'q/v/a':>7} {'contacts':>8} {'track':>7} "
           f"{'wall':>6}")
 
 
 def row_text(o: Outcome, f: dict) -> str:
     area = f"{f['area_m2']:.3f}" + ("*" if o.area_from_csv else " ")
-    va = f"{f['over_v']}/{f['over_a']}"
+    va = f"{f['over_q']}/{f['over_v']}/{f['over_a']}"
     return (f"{o.name:<19} {o.scale:>8.4g} {f['faces']:>6} {area:>8} {100 * f['within']:>6.1f}% "
             f"{100 * f['below']:>5.1f}% {100 * f['above']:>5.1f}% {100 * f['te']:>4.1f}% {f['cycle_s']:>6.1f} "
             f"{f['cycle_over_bound']:>7.2f} {f['unreachable']:>4} {va:>7} {f['contacts']:>8} "
@@ -292,7 +294,7 @@ def failed_text(o: Outcome) -> str:
 
 
 def is_clean(f: dict) -> bool:
-    return f["over_v"] == 0 and f["over_a"] == 0 and f["contacts"] == 0 and f["track_mm"] <= CLEAN_TRACKING_MM
+    return f["over_q"] == 0 and f["over_v"] == 0 and f["over_a"] == 0 and f["contacts"] == 0 and f["track_mm"] <= CLEAN_TRACKING_MM
 
 
 def summary_lines(ran: list[dict], failed: int) -> list[str]:

@@ -79,7 +79,8 @@ def _samples_over(sampled: dict | None) -> str:
     """What the check on the trajectory's own samples found (finite differences)."""
     if sampled is None:
         return ""
-    over = sampled["samples_over_velocity_limit"] + sampled["samples_over_acceleration_limit"]
+    over = (sampled["samples_over_velocity_limit"] + sampled["samples_over_acceleration_limit"]
+            + sampled.get("samples_over_position_limit", 0))
     return "; on the samples: " + ("none over" if over == 0 else f"{over} OVER THE LIMITS")
 
 

@@ -5,8 +5,8 @@ bounding box centred on the robot's y = 0 plane, its near side at a distance in 
 and its bottom at a height above the floor; each is scored by the share of the area to paint whose
 nozzle pose (the standoff out along the face normal, the gun spraying into the face) the arm reaches on
 some IK branch inside its joint limits. A coarse grid, then a finer one around the best, and the best
-candidate whose mesh keeps clear of the robot at its home pose wins. A part of which nothing can be
-reached is an error, not an empty program.
+candidate whose mesh keeps HOME_CLEARANCE_MM clear of the robot at its home pose wins. A part of which
+nothing can be reached is an error, not an empty program.
 
 The paint filters that depend on where the part is (`view_point_mm`) are applied at each candidate; the
 line-of-sight filter (`visible_only`) is left to the run, as it needs ray casts per candidate.
@@ -23,6 +23,7 @@ from scipy.spatial.transform import Rotation
 from opl.errors import GeometryError
 from opl.geometry.part import _check_raw, paint_mask, read_mesh
 from opl.robot.kinematics import TWO_PI, inverse_kinematics
+from opl.robot.model import CLEARANCE_MARGIN_MM
 from opl.scene import Scene
 
 #: Surface samples scored per candidate (the largest first, the rest by a fixed stride): enough for a
@@ -41,6 +42,9 @@ NOZZLE_FLOOR_MM = 300.0
 FINE_STEP_MM = 50.0
 #: A candidate within this share of the best is as good: the one nearest the grid's middle is kept.
 SCORE_TIE = 0.005
+#: A part placed automatically keeps this far from the robot at its home pose (mm), where the program
+#: starts and ends: twice the collision margin, so that the first and last moves start clear of it.
+HOME_CLEARANCE_MM = 2 * CLEARANCE_MARGIN_MM
 
 
 @dataclass(frozen=True)
@@ -150,12 +154,12 @@ def choose_position(robot, mesh: trimesh.Trimesh, paint, standoff_mm: float, nam
                         "robot at its home pose")
 
 
-def _clear_at_home(robot):
+def _clear_at_home(robot, margin_mm: float = 1.0):
     def clear(vertices_mm, faces) -> bool:
         from opl.robot.collision import ClearanceChecker
 
         with ClearanceChecker(robot, part_mesh=trimesh.Trimesh(vertices_mm, faces, process=False), floor=False,
-                              margin_mm=1.0) as checker:
+                              margin_mm=margin_mm) as checker:
             return not checker.contacts(robot.home_q_rad)
 
     return clear
@@ -171,7 +175,8 @@ def place_part(scene: Scene, robot) -> tuple[Scene, Placement | None]:
     rot = Rotation.from_euler("xyz", spec.rotation_rad)
     local = rot.apply(np.asarray(raw.vertices, dtype=float) * (spec.unit_mm * spec.scale))
     mesh = trimesh.Trimesh(local, np.asarray(raw.faces, dtype=np.int64), process=True, validate=False)
-    found = choose_position(robot, mesh, spec.paint, scene.standoff_mm, scene.source, _clear_at_home(robot))
+    found = choose_position(robot, mesh, spec.paint, scene.standoff_mm, scene.source,
+                            _clear_at_home(robot, HOME_CLEARANCE_MM))
     return replace(scene, part=replace(spec, position_mm=found.position_mm)), found
 
 

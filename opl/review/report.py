@@ -77,6 +77,7 @@ def joint_section(robot, trajectory) -> dict:
             "max_acceleration_fraction": _f(check.acceleration_fraction.max()),
             "samples_over_velocity_limit": int(check.velocity_over.sum()),
             "samples_over_acceleration_limit": int(check.acceleration_over.sum()),
+            "samples_over_position_limit": int(check.position_over.sum()),
         },
     }
 

@@ -1,14 +1,15 @@
 """The joint limits checked on a sampled program, as a controller would run it.
 
 The planner and toppra keep the limits where they look (toppra at its grid points); this check looks at
-every sample of the final trajectory: joint velocity as the first differences of consecutive samples,
-acceleration as the central second differences, each against the robot's limit. It needs nothing but
+every sample of the final trajectory: the joint positions against the position limits, joint velocity
+as the first differences of consecutive samples, acceleration as the central second differences, each
+against the robot's limit. It needs nothing but
 the time stamps and joint angles, so it checks a CSV as well as a trajectory just made.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -16,13 +17,16 @@ from opl.errors import TimingError
 
 #: A sample is over a limit when it exceeds the limit by more than this fraction (float noise).
 LIMIT_SLACK = 1e-6
+#: ... or a position limit by more than this (rad).
+POSITION_SLACK_RAD = 1e-9
 
 
 @dataclass(frozen=True)
 class LimitCheck:
-    """Velocity and acceleration of a sampled joint program against the limits.
+    """Position, velocity and acceleration of a sampled joint program against the limits.
 
-    velocity_fraction, acceleration_fraction: (6,) the largest |difference| per joint over its limit;
+    position_over: (6,) how many samples lie outside the joint's position range by more than
+    POSITION_SLACK_RAD; velocity_fraction, acceleration_fraction: (6,) the largest |difference| per joint over its limit;
     velocity_over, acceleration_over: (6,) how many samples exceed the limit x (1 + LIMIT_SLACK);
     worst_*_time_s: where the largest fraction over all joints occurs (s)."""
 
@@ -32,14 +36,15 @@ class LimitCheck:
     acceleration_over: np.ndarray
     worst_velocity_time_s: float
     worst_acceleration_time_s: float
+    position_over: np.ndarray = field(default_factory=lambda: np.zeros(6, dtype=int))
 
     @property
     def ok(self) -> bool:
-        return not (self.velocity_over.any() or self.acceleration_over.any())
+        return not (self.velocity_over.any() or self.acceleration_over.any() or self.position_over.any())
 
     @property
     def samples_over(self) -> int:
-        return int(self.velocity_over.sum() + self.acceleration_over.sum())
+        return int(self.velocity_over.sum() + self.acceleration_over.sum() + self.position_over.sum())
 
 
 def finite_differences(time_s, q) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -59,8 +64,8 @@ def finite_differences(time_s, q) -> tuple[np.ndarray, np.ndarray, np.ndarray, n
 
 
 def check_limits(robot, time_s, q) -> LimitCheck:
-    """Check the sampled program (time_s (n,), q (n, 6) rad) against robot's velocity and acceleration
-    limits (rad/s, rad/s^2) at every sample."""
+    """Check the sampled program (time_s (n,), q (n, 6) rad) against robot's position, velocity and
+    acceleration limits (rad, rad/s, rad/s^2) at every sample."""
     vel, tv, acc, ta = finite_differences(time_s, q)
     vlim = np.asarray(robot.velocity_rad_s, dtype=float)
     alim = np.asarray(robot.acceleration_rad_s2, dtype=float)
@@ -75,5 +80,7 @@ def check_limits(robot, time_s, q) -> LimitCheck:
 
     vmax, tvw = worst(vf, tv)
     amax, taw = worst(af, ta)
+    qa = np.asarray(q, dtype=float)
+    outside = (qa < np.asarray(robot.lower_rad) - POSITION_SLACK_RAD) | (qa > np.asarray(robot.upper_rad) + POSITION_SLACK_RAD)
     return LimitCheck(vmax, amax, (vf > 1.0 + LIMIT_SLACK).sum(axis=0), (af > 1.0 + LIMIT_SLACK).sum(axis=0),
-                      tvw, taw)
+                      tvw, taw, outside.sum(axis=0))

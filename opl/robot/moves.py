@@ -61,9 +61,15 @@ class Move:
         return q, qd, qdd
 
     def extrema(self) -> tuple[np.ndarray, np.ndarray]:
-        """(6,) lowest and highest position of each joint along the move (rad)."""
+        """(6,) lowest and highest position of each joint along the move (rad): ruckig's, and where the move
+        starts or ends moving, those of its samples every EXTREMA_SAMPLE_S as well."""
         ext = self.trajectory.position_extrema
-        return np.array([e.min for e in ext]), np.array([e.max for e in ext])
+        lo, hi = np.array([e.min for e in ext]), np.array([e.max for e in ext])
+        if self.inputs is not None and any(np.any(x[1]) or np.any(x[2]) for x in self.inputs[1:3]):
+            t = np.append(np.arange(0.0, self.duration_s, EXTREMA_SAMPLE_S), self.duration_s)
+            q = np.array([self.trajectory.at_time(float(tk))[0] for tk in t])
+            lo, hi = np.minimum(lo, q.min(axis=0)), np.maximum(hi, q.max(axis=0))
+        return lo, hi
 
 
 def rest(q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -97,6 +103,11 @@ def _ruckig_once(robot: RobotModel, start, target, straight: bool = False) -> Mo
     if np.any(lo < robot.lower_rad - 1e-9) or np.any(hi > robot.upper_rad + 1e-9):
         return None
     return move
+
+
+# A move that starts or ends moving is also sampled this often (s) for its position extrema: ruckig's own
+# (Trajectory.position_extrema) can miss the swing past the start that braking from the start velocity makes.
+EXTREMA_SAMPLE_S = 0.002
 
 
 def _recomputed(robot: RobotModel, start, target, straight: bool = False) -> Move:

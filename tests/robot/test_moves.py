@@ -82,3 +82,21 @@ def test_a_chain_pickles_as_its_inputs_and_comes_back_the_same(robot):
     for got, want in zip(back.evaluate(t), chain.evaluate(t)):
         np.testing.assert_array_equal(got, want)
     np.testing.assert_array_equal(back.pass_through_rad_s, chain.pass_through_rad_s)
+
+
+def test_a_move_braking_from_speed_near_a_limit_stays_inside_it(robot):
+    # j1 runs towards its lower limit at 0.67 rad/s, 0.01 rad from it: braking swings it past the start,
+    # which ruckig's own position extrema miss; the move is refused rather than run past the limit
+    from opl.robot.moves import ruckig_move, rest
+
+    q = np.array([robot.lower_rad[0] + 0.0097, -0.54, -1.0, 0.5, -1.3, -0.6])
+    target = q.copy()
+    target[0] += 0.6
+    start = (q, np.array([-0.667, 0.35, 0.0, 0.0, 0.0, 0.0]), np.zeros(6))
+    move = ruckig_move(robot, start, rest(target))
+    if move is not None:
+        got, _, _ = move.evaluate(np.linspace(0.0, move.duration_s, 2001))
+        assert got[:, 0].min() >= robot.lower_rad[0] - 1e-9
+    assert move is None  # this one cannot brake in 0.01 rad at the acceleration limit
+    lo, _ = ruckig_move(robot, (q, np.array([-0.05, 0.0, 0.0, 0.0, 0.0, 0.0]), np.zeros(6)), rest(target)).extrema()
+    assert lo[0] >= robot.lower_rad[0]

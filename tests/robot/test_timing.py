@@ -224,3 +224,15 @@ def test_a_stroke_that_cannot_be_timed_is_skipped_and_the_program_goes_on(robot,
     for q_end in strokes[1].q[[0, -1]]:
         near = np.linalg.norm(tr.q - q_end, axis=1).min()
         assert near < 0.02
+
+
+def test_the_sampled_check_counts_positions_past_a_limit(robot):
+    from opl.robot.limits import check_limits
+
+    t = np.arange(0.0, 1.0, 0.004)
+    q = np.zeros((len(t), 6))
+    q[:, 0] = np.linspace(robot.lower_rad[0] + 0.1, robot.lower_rad[0] - 0.1, len(t))  # slow, but past the limit
+    check = check_limits(robot, t, q)
+    assert not check.ok
+    assert check.position_over[0] == int(np.sum(q[:, 0] < robot.lower_rad[0] - 1e-9))
+    assert check.position_over[1:].sum() == 0 and check.velocity_over.sum() == check.acceleration_over.sum() == 0
