@@ -55,7 +55,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 #: The distributions whose versions decide OPL's numbers, as `opl --version` lists them for a bug report.
-VERSIONED = ("numpy", "scipy", "trimesh", "pybullet", "rerun-sdk", "toppra", "ruckig", "embreex")
+VERSIONED = ("numpy", "scipy", "trimesh", "pybullet", "rerun-sdk", "toppra", "ruckig", "embreex", "cascadio")
 
 
 def version_text() -> str:

@@ -22,6 +22,13 @@ from opl.errors import ConfigError
 from opl.gun.models import GUN_PRESETS, MODEL_KINDS, EllipticalBetaGun, GunModel
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb")
+#: CAD files, tessellated on load (opl.geometry.cad); they carry their own length unit.
+CAD_SUFFIXES = (".step", ".stp", ".iges", ".igs")
+#: The tessellation of a CAD part: at most this far from the surface (mm), and neighbouring triangles'
+#: normals at most this far apart (deg). A spray footprint is hundreds of mm across and the gun's axis
+#: is smoothed over it, so a finer mesh would only cost time; a coarser one would show in the film.
+STEP_LINEAR_TOLERANCE_MM = 0.1
+STEP_ANGULAR_TOLERANCE_DEG = 10.0
 UNITS_MM = {"mm": 1.0, "m": 1000.0}
 SEGMENTATION_METHODS = ("none", "smooth", "kmeans", "curvature-kmeans", "planar")
 SEQUENCING_METHODS = ("aco", "exact", "greedy")
@@ -64,7 +71,8 @@ class PartSpec:
     Placement: world = R(rotation_rad, extrinsic x-y-z) @ (mesh * unit * scale) + position_mm.
     position_mm None: "auto", to be chosen for the robot (`opl.planning.placement.place_part`), which
     sets it and keeps auto_position True. drop_degenerate_faces: drop zero-area faces (they carry no
-    area to paint) instead of rejecting the mesh. orient_faces: make the winding consistent, closed bodies
+    area to paint) instead of rejecting the mesh. step_linear_tolerance_mm, step_angular_tolerance_rad: the
+    tessellation of a CAD file (CAD_SUFFIXES), whose vertices come in mm (units "mm"). orient_faces: make the winding consistent, closed bodies
     outward and open sheets toward the view point (opl.geometry.orientation) instead of keeping the file's.
     """
 
@@ -76,6 +84,8 @@ class PartSpec:
     paint: PaintSpec = field(default_factory=PaintSpec)
     drop_degenerate_faces: bool = True
     orient_faces: bool = True
+    step_linear_tolerance_mm: float = STEP_LINEAR_TOLERANCE_MM
+    step_angular_tolerance_rad: float = math.radians(STEP_ANGULAR_TOLERANCE_DEG)
     auto_position: bool = False
 
     @property
@@ -365,10 +375,18 @@ def _parse_paint(t: _Table) -> PaintSpec:
 def _parse_part(t: _Table, base_dir: Path) -> PartSpec:
     mesh = t.string("mesh", required=True)
     path = Path(mesh)
-    if path.suffix.lower() not in MESH_SUFFIXES:
-        raise t.fail("mesh", f"has an unsupported format (want one of {', '.join(MESH_SUFFIXES)})")
+    if path.suffix.lower() not in MESH_SUFFIXES + CAD_SUFFIXES:
+        raise t.fail("mesh", f"has an unsupported format (want one of {', '.join(MESH_SUFFIXES + CAD_SUFFIXES)})")
     if not path.is_absolute():
         path = (base_dir / path).resolve()
+    cad = path.suffix.lower() in CAD_SUFFIXES
+    if cad and t.has("units"):
+        # the file says its unit and the reader applies it: a second statement could only disagree
+        raise t.fail("units", f"is for mesh files: a {path.suffix.lower()[1:].upper()} file carries its own "
+                              f"length unit, which loading applies (leave units out; scale still applies)")
+    for key in ("step_linear_tolerance_mm", "step_angular_tolerance_deg"):
+        if not cad and t.has(key):
+            raise t.fail(key, f"applies to CAD parts only ({', '.join(CAD_SUFFIXES)}), not to {path.name}")
     # "auto" (the default): in front of the robot, where it reaches the most of the faces to paint
     auto = not t.has("position_mm") or t.data["position_mm"] == "auto"
     spec = PartSpec(
@@ -381,6 +399,10 @@ def _parse_part(t: _Table, base_dir: Path) -> PartSpec:
         paint=_parse_paint(t.table("paint")),
         drop_degenerate_faces=t.boolean("drop_degenerate_faces", True),
         orient_faces=t.boolean("orient_faces", True),
+        step_linear_tolerance_mm=t.finite("step_linear_tolerance_mm", STEP_LINEAR_TOLERANCE_MM, lo=0.0,
+                                          lo_open=True),
+        step_angular_tolerance_rad=math.radians(t.finite("step_angular_tolerance_deg", STEP_ANGULAR_TOLERANCE_DEG,
+                                                         lo=0.0, hi=90.0, lo_open=True)),
     )
     t.close()
     return spec
@@ -572,7 +594,7 @@ def parse_scene(data: dict, source: str = "scene.toml", base_dir: Path | str = "
 def load_scene(path: str | Path) -> Scene:
     """Read and validate a scene file (the only function here that touches the disk)."""
     path = Path(path)
-    if path.suffix.lower() in MESH_SUFFIXES + (".step", ".stp", ".iges", ".igs"):
+    if path.suffix.lower() in MESH_SUFFIXES + CAD_SUFFIXES:
         raise ConfigError(f"{path}: a mesh, not a scene file: `opl scene new {path}` writes a scene for it "
                           f"({path.with_suffix('.toml').name}), which `opl run` takes")
     try:

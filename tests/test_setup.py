@@ -56,7 +56,7 @@ def test_version_names_opl_and_the_locked_libraries():
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     assert out[0] == f"opl {project['version']}"
     locked = _lock_check().locked_versions()
-    names = ["numpy", "scipy", "trimesh", "pybullet", "rerun-sdk", "toppra", "ruckig", "embreex"]
+    names = ["numpy", "scipy", "trimesh", "pybullet", "rerun-sdk", "toppra", "ruckig", "embreex", "cascadio"]
     assert [line.split()[0] for line in out[1:]] == names
     for line in out[1:]:
         name, version = line.split(maxsplit=1)

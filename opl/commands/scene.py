@@ -8,7 +8,10 @@ from pathlib import Path
 import numpy as np
 
 from opl.errors import ConfigError
-from opl.scene import MESH_SUFFIXES
+from opl.scene import CAD_SUFFIXES, MESH_SUFFIXES, STEP_ANGULAR_TOLERANCE_DEG, STEP_LINEAR_TOLERANCE_MM
+
+#: What `opl scene new` takes: meshes, and CAD files that loading tessellates.
+PART_SUFFIXES = MESH_SUFFIXES + CAD_SUFFIXES
 
 #: A mesh whose largest extent is below this number is taken to be in metres: as millimetres it would be
 #: a part smaller than the gun's footprint, and as metres it is what a paint robot paints.
@@ -21,7 +24,7 @@ name = "{name}"
 
 [part]
 mesh = "{mesh}"
-units = "{units}"{units_note}{degenerate}
+{units}{degenerate}
 position_mm = "auto"        # in front of the robot, where it reaches the most of the faces to paint;
                             # give [x, y, z] to place it yourself
 # rotation_deg = [0.0, 0.0, 0.0]   # turn it first (extrinsic x, then y, then z)
@@ -46,7 +49,7 @@ def add_parser(sub) -> None:
     p = sub.add_parser("scene", help="scene files: `opl scene new MESH` writes one for a mesh")
     verbs = p.add_subparsers(dest="verb", required=True)
     new = verbs.add_parser("new", help="write a minimal, commented scene for a mesh that runs as it is")
-    new.add_argument("mesh", help=f"the part's mesh ({', '.join(MESH_SUFFIXES)})")
+    new.add_argument("mesh", help=f"the part's mesh or CAD file ({', '.join(PART_SUFFIXES)})")
     new.add_argument("--out", help="scene file to write (default: the mesh's name with .toml, beside it)")
     new.add_argument("--force", action="store_true", help="overwrite an existing scene file")
     p.set_defaults(run=run)
@@ -69,7 +72,17 @@ def scene_text(mesh_path: Path, scene_path: Path) -> tuple[str, str]:
     extent = float(np.ptp(np.asarray(raw.vertices, dtype=float), axis=0).max()) if len(raw.vertices) else 0.0
     if not extent > 0:
         raise ConfigError(f"{mesh_path}: the mesh has no extent (no vertices, or all at one point)")
-    units, why = guess_units(extent)
+    if mesh_path.suffix.lower() in CAD_SUFFIXES:
+        kind = mesh_path.suffix.lower()[1:].upper()
+        why = f"from the {kind} file itself: {extent:.4g} mm largest extent"
+        units = (f"# no units key: the {kind} file carries its own length unit, applied on loading\n"
+                 f"# step_linear_tolerance_mm = {STEP_LINEAR_TOLERANCE_MM:g}    # tessellation: the largest distance "
+                 f"from the surface\n"
+                 f"# step_angular_tolerance_deg = {STEP_ANGULAR_TOLERANCE_DEG:g}  # and between neighbouring "
+                 f"triangles' normals")
+    else:
+        unit, why = guess_units(extent)
+        units = f'units = "{unit}"                # {why}'
     zero = int(degenerate_faces(raw.vertices, raw.faces).sum())
     # the default, written out where it acts so that the scene says what loading does to this mesh
     degenerate = (f"\ndrop_degenerate_faces = true   # the default: the mesh's {zero} zero-area face(s) are "
@@ -82,7 +95,7 @@ def scene_text(mesh_path: Path, scene_path: Path) -> tuple[str, str]:
 
     text = TEMPLATE.format(
         mesh_name=mesh_path.name, scene_name=scene_path.name, name=mesh_path.stem,
-        mesh=where(mesh_path), units=units, units_note=f"                # {why}", degenerate=degenerate,
+        mesh=where(mesh_path), units=units, degenerate=degenerate,
         urdf=where(URDF_PATH))
     return text, why
 
@@ -91,8 +104,8 @@ def run(args) -> int:
     from opl.io.atomic import atomic_open
 
     mesh = Path(args.mesh)
-    if mesh.suffix.lower() not in MESH_SUFFIXES:
-        raise ConfigError(f"{mesh}: not a mesh OPL reads (want one of {', '.join(MESH_SUFFIXES)})")
+    if mesh.suffix.lower() not in PART_SUFFIXES:
+        raise ConfigError(f"{mesh}: not a mesh OPL reads (want one of {', '.join(PART_SUFFIXES)})")
     if not mesh.is_file():
         raise ConfigError(f"{mesh}: mesh file not found")
     out = Path(args.out) if args.out else mesh.with_suffix(".toml")

@@ -1,7 +1,8 @@
 """The part to paint: its mesh in world millimetres, with face normals, areas, groups and the paint mask.
 
-`read_mesh(path)` is the only reader (trimesh; obj, stl, ply, glb). An OBJ's `o` objects and a GLB's
-nodes become face groups; a single-mesh file is one group named after the file's stem. `build_part`
+`read_mesh(path)` is the only reader (trimesh; obj, stl, ply, glb; STEP and IGES tessellated by
+opl.geometry.cad, in mm from the file's own unit). An OBJ's `o` objects and a GLB's or a CAD
+assembly's nodes become face groups; a single-mesh file is one group named after the file's stem. `build_part`
 is pure: it checks the raw mesh (empty, non-finite, out-of-range indices, an implausible size for the
 declared units), drops zero-area faces (unless `[part] drop_degenerate_faces = false`), places it in the
 world, merges duplicate vertices, orients the faces (opl.geometry.orientation: consistent winding, closed
@@ -20,7 +21,8 @@ from scipy.spatial.transform import Rotation
 
 from opl.errors import ConfigError, GeometryError
 from opl.geometry.orientation import orient_faces
-from opl.scene import PaintSpec, PartSpec, Scene
+from opl.scene import (CAD_SUFFIXES, STEP_ANGULAR_TOLERANCE_DEG, STEP_LINEAR_TOLERANCE_MM, PaintSpec, PartSpec,
+                       Scene)
 
 #: Plausible largest extent of a part, mm. Outside it the declared units are probably wrong.
 PLAUSIBLE_EXTENT_MM = (5.0, 20000.0)
@@ -81,16 +83,24 @@ class Part:
 # ---------------------------------------------------------------------------------------------- read
 
 
-def read_mesh(path: str | Path) -> RawMesh:
-    """Read a mesh file (no processing: vertices and faces as stored) with its face groups."""
+def read_mesh(path: str | Path, step_linear_tolerance_mm: float = STEP_LINEAR_TOLERANCE_MM,
+              step_angular_tolerance_rad: float = np.radians(STEP_ANGULAR_TOLERANCE_DEG)) -> RawMesh:
+    """Read a mesh file (no processing: vertices and faces as stored, in the file's units) with its face
+    groups. A CAD file is tessellated within the tolerances and comes in mm, whatever its own unit."""
     path = Path(path)
     if not path.is_file():
         raise GeometryError(f"{path.name}: mesh file not found ({path})")
-    try:
-        kwargs = {"split_objects": True} if path.suffix.lower() == ".obj" else {}
-        loaded = trimesh.load(str(path), force="scene", process=False, **kwargs)
-    except Exception as exc:  # trimesh raises many kinds on a broken file
-        raise GeometryError(f"{path.name}: cannot read the mesh ({type(exc).__name__}: {exc})") from None
+    cad = path.suffix.lower() in CAD_SUFFIXES
+    if cad:
+        from opl.geometry.cad import GLB_UNIT_MM, read_cad
+
+        loaded, unit = read_cad(path, step_linear_tolerance_mm, step_angular_tolerance_rad), GLB_UNIT_MM
+    else:
+        try:
+            kwargs = {"split_objects": True} if path.suffix.lower() == ".obj" else {}
+            loaded, unit = trimesh.load(str(path), force="scene", process=False, **kwargs), 1.0
+        except Exception as exc:  # trimesh raises many kinds on a broken file
+            raise GeometryError(f"{path.name}: cannot read the mesh ({type(exc).__name__}: {exc})") from None
     verts, faces, groups, names = [], [], [], []
     offset = 0
     nodes = list(loaded.graph.nodes_geometry)
@@ -99,7 +109,7 @@ def read_mesh(path: str | Path) -> RawMesh:
         geom = loaded.geometry[geom_name]
         if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
             continue
-        v = trimesh.transform_points(np.asarray(geom.vertices, dtype=float), transform)
+        v = trimesh.transform_points(np.asarray(geom.vertices, dtype=float), transform) * unit
         f = np.asarray(geom.faces, dtype=np.int64)
         verts.append(v)
         faces.append(f + offset)
@@ -143,7 +153,9 @@ def _check_raw(raw: RawMesh, spec: PartSpec, source: str) -> RawMesh:
     lo, hi = PLAUSIBLE_EXTENT_MM
     if not lo <= extent <= hi:
         hint = ""
-        if spec.units == "mm" and extent < lo:
+        if spec.mesh_path.suffix.lower() in CAD_SUFFIXES:
+            hint = "; that is the CAD file's own size, in its own unit: check the file, or set [part] scale"
+        elif spec.units == "mm" and extent < lo:
             hint = '; is the mesh in metres? set [part] units = "m"'
         elif spec.units == "m" and extent > hi:
             hint = '; is the mesh in millimetres? set [part] units = "mm"'
@@ -267,6 +279,11 @@ def part_from_mesh(mesh: trimesh.Trimesh, paint_mask_: np.ndarray | None = None,
     return part
 
 
+def read_part_mesh(spec: PartSpec) -> RawMesh:
+    """The raw mesh of a scene's part: `read_mesh` with the part's tessellation keys."""
+    return read_mesh(spec.mesh_path, spec.step_linear_tolerance_mm, spec.step_angular_tolerance_rad)
+
+
 def load_part(scene: Scene) -> Part:
     """Read the scene's mesh and build the Part (the I/O edge of the pipeline)."""
-    return build_part(read_mesh(scene.part.mesh_path), scene.part, scene.part.mesh_path.name)
+    return build_part(read_part_mesh(scene.part), scene.part, scene.part.mesh_path.name)
