@@ -236,7 +236,8 @@ def run(args) -> int:
               f"{fit.after['within_tolerance_area_fraction']:.1%} of the area (no robot, occlusion included)")
     tilts = [f for f in result.reach_fixes if f.tilt_rad is not None]
     if result.reach_fixes:
-        print(f"  reach      {len(tilts)} stroke(s) tilted into reach, {len(result.reach_fixes) - len(tilts)} still out of it")
+        print(f"  reach      {len(tilts)} stroke(s) tilted into reach, {len(result.reach_fixes) - len(tilts)} "
+              "left out (out of reach, or only with the arm in the part or itself)")
     print(f"  strokes    {result.n_strokes}, spray length {lengths.get('stroke', 0.0) / 1000:.2f} m, "
           f"estimated spray time {sum(r.best.time_s for r in result.rasters):.1f} s")
     print(f"  path       {result.toolpath.length_mm / 1000:.2f} m in total; order {result.sequence.order.tolist()} "

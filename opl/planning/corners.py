@@ -71,6 +71,39 @@ def concave_edges(part: Part, patch: Patch) -> tuple[np.ndarray, np.ndarray, np.
     return mid[keep], n[keep], wall[keep]
 
 
+#: Concave edges belong to one corner line when their corner directions are within this angle (deg)
+#: and they lie within CORNER_GAP_MM of the line.
+CORNER_LINE_DEG = 15.0
+#: At most this many edges seed the search for the corner line with the most edges (a fixed stride).
+CORNER_SEEDS = 400
+
+
+def _one_corner(mid: np.ndarray, n: np.ndarray, wall: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The concave edges on the one corner line with the most of them: a patch can meet walls along
+    several lines (a tray's wall meets the bottom and both end walls), and one stroke laid along all of
+    them at once zigzags between them (the nozzle doubles back where the robot must stop). The corner
+    direction of an edge is the line where its face's and its wall's planes meet."""
+    if len(mid) < 3:
+        return mid, n, wall
+    d = np.cross(n, wall)
+    length = np.linalg.norm(d, axis=1)
+    ok = length > 1e-6
+    mid, n, wall, d = mid[ok], n[ok], wall[ok], d[ok] / length[ok, None]
+    if len(mid) < 3:
+        return mid, n, wall
+    cos_max = math.cos(math.radians(CORNER_LINE_DEG))
+    seeds = np.arange(0, len(mid), max(1, len(mid) // CORNER_SEEDS))
+    best, best_count = None, -1
+    for i in seeds:
+        rel = mid - mid[i]
+        lateral = np.linalg.norm(rel - (rel @ d[i])[:, None] * d[i], axis=1)
+        member = (np.abs(d @ d[i]) >= cos_max) & (lateral <= CORNER_GAP_MM)
+        count = int(member.sum())
+        if count > best_count:
+            best, best_count = member, count
+    return mid[best], n[best], wall[best]
+
+
 def corner_stroke(part: Part, patch: Patch, gun: GunModel, speed_mm_s: float, step_mm: float, line: int,
                   tree: cKDTree | None = None, min_z_mm: float = -math.inf) -> Stroke | None:
     """One stroke along the patch's concave corner with the gun on the corner's bisector
@@ -81,7 +114,7 @@ def corner_stroke(part: Part, patch: Patch, gun: GunModel, speed_mm_s: float, st
     by b; the spray axis is minus the bisector of the face and wall normals there, the nozzle at the
     standoff along it. Samples where the nozzle or head would not be clear are cut; None if nothing of
     at least 2 b is left."""
-    mid, n, wall = concave_edges(part, patch)
+    mid, n, wall = _one_corner(*concave_edges(part, patch))
     b = gun.half_length_mm
     if len(mid) < 2:
         return None

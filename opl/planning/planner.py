@@ -140,7 +140,7 @@ class Plan:
             "reach_tilts": [{"patch": f.patch, "stroke": f.stroke,
                              "tilt_deg": None if f.tilt_rad is None else math.degrees(f.tilt_rad),
                              "pitch_deg": None if f.pitch_rad is None else math.degrees(f.pitch_rad),
-                             "dropped": f.dropped}
+                             "dropped": f.dropped, "reason": f.reason}
                             for f in self.reach_fixes],
             "sequence": {
                 "order": self.sequence.order.tolist(),
@@ -209,6 +209,16 @@ def _patch_raster(patch: Patch, part: Part, labels: np.ndarray, tree, gun, spaci
         return plan_patch(part, patch, labels, gun, spacing, options, tree)
     except PlanningError as exc:
         return exc
+
+
+def _out_of_reach(patch: int | None, fixes) -> str:
+    """Why the reach stage left a patch (or, with None, every patch) without strokes."""
+    why = {f.reason for f in fixes if f.dropped and (patch is None or f.patch == patch)}
+    if why == {"contact"}:
+        return "every stroke would bring the arm into the part"
+    if why == {"unreachable"}:
+        return "no stroke can be reached by the robot (outside its joint limits, or only with the arm in itself)"
+    return "every stroke is out of the robot's reach or would bring the arm into the part"
 
 
 def plan(scene: Scene, part: Part | None = None, *, transition_cost=None, helper: Helper | None = None) -> Plan:
@@ -284,10 +294,12 @@ def plan(scene: Scene, part: Part | None = None, *, transition_cost=None, helper
         with _stage("reach", timings):
             kept, reach_fixes = reachable_rasters(rasters, reach, part, tree, scene, helper, shared_reach)
             gone = {r.patch.index for r in rasters} - {r.patch.index for r in kept}
-            skipped += [(i, "every stroke would bring the arm into the part") for i in sorted(gone)]
+            skipped += [(i, _out_of_reach(i, reach_fixes)) for i in sorted(gone)]
             rasters = kept
             if not rasters:
-                raise PlanningError(f"{scene.source}: every stroke would bring the arm into the part")
+                raise PlanningError(f"{scene.source}: " + _out_of_reach(None, reach_fixes) +
+                                    ("; the part is out of reach" if all(f.reason == "unreachable"
+                                                                       for f in reach_fixes) else ""))
     speed_fit = None
     if p.speed_fit:
         with _stage("speeds", timings):

@@ -5,7 +5,7 @@ travel axis (or pitched along it) until it can (`reachable_rasters`, one `ReachF
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from opl.geometry.part import Part
 from opl.planning.patterns import with_strokes
@@ -62,14 +62,18 @@ def robot_reach(scene: Scene, part: Part | None = None) -> StrokeReach | None:
 @dataclass(frozen=True)
 class ReachFix:
     """A stroke the robot could not reach along the surface normal: patch, stroke index (in the chosen
-    candidate), the tilt used (rad, about the travel axis; None: none worked, the stroke is kept as it
-    was), and the pitch (rad, about the footprint's long axis) where a pitch was needed instead."""
+    candidate), the tilt used (rad, about the travel axis; None: none worked: the stroke is marked
+    unreachable, or left out where only contact stood in the way),
+    and the pitch (rad, about the footprint's long axis) where a pitch was needed instead. reason: what the
+    reach test found for the stroke as planned ("unreachable": outside the joint limits or only with the
+    arm in itself; "contact": only with the arm touching the part or the floor)."""
 
     patch: int
     stroke: int
     tilt_rad: float | None
     pitch_rad: float | None = None
     dropped: bool = False  # reachable only with the arm touching the part: left out of the program
+    reason: str = ""
 
 
 def _reaches(stroke: Stroke, reach: StrokeReach) -> str:
@@ -81,9 +85,10 @@ def reachable_rasters(rasters: tuple[PatchRaster, ...], reach, part: Part, tree,
                       ) -> tuple[tuple[PatchRaster, ...], tuple[ReachFix, ...]]:
     """The chosen rasters with every stroke the robot cannot reach tilted about its travel axis (least
     tilt first, TILTS_RAD) until it is reachable and still clear of the part; the connections between
-    strokes follow. A stroke no tilt makes reachable is kept (the robot stages report it), except one
-    the arm reaches only through the part: that one is left out (ReachFix.dropped), and a raster left
-    without strokes is left out too. The strokes as planned are tested first, shared with the helper
+    strokes follow. A stroke no tilt or pitch makes reachable is marked (Stroke.reachable False), so that
+    the speed fit lets its neighbours paint what they can of its strip instead of counting on film it
+    will never lay, and kept for the robot stages to report; one the arm reaches only through the part
+    is left out (ReachFix.dropped), and a raster left without strokes is left out too. The strokes as planned are tested first, shared with the helper
     (shared_reach: its `reach`)."""
     p = scene.planning
     if helper is None or shared_reach is None:
@@ -113,7 +118,9 @@ def reachable_rasters(rasters: tuple[PatchRaster, ...], reach, part: Part, tree,
                         break
             if fix is None and why == "contact":
                 drop.append(i)
-            fixes.append(ReachFix(r.patch.index, i, fix, pitch, dropped=fix is None and why == "contact"))
+            elif fix is None:
+                strokes[i], changed = replace(s, reachable=False), True
+            fixes.append(ReachFix(r.patch.index, i, fix, pitch, dropped=fix is None and why == "contact", reason=why))
         if drop:
             strokes = [st for i, st in enumerate(strokes) if i not in drop]
             changed = True

@@ -59,6 +59,8 @@ def _tilt_options(stroke: Stroke, part: Part, tree, reach, scene: Scene, pts: np
     """The tilted variants of a stroke (TILTS_RAD, least tilt first) that stay clear of the part and that
     the robot reaches (where `reach` is given), each with its influence column on the fit faces."""
     out = []
+    if not stroke.reachable:  # the reach stage tried every tilt already
+        return out
     for tilt in TILTS_RAD[1:]:
         cand = tilted(stroke, tilt, scene.standoff_mm)
         if not stroke_clear(part, tree, cand, scene.standoff_mm, scene.planning.min_nozzle_z_mm):
@@ -144,12 +146,15 @@ def fit_stroke_speeds(part: Part, rasters: tuple[PatchRaster, ...], scene: Scene
         helper, refs = Helper(), (part, tree, reach)
     columns = helper.map(_influence_column, strokes, scene.gun, pts, nrm, refs[0])  # one per stroke
     infl = np.column_stack(columns) if columns else np.zeros((len(pts), 0))
+    lost = np.array([not s.reachable for s in strokes], dtype=bool)
+    infl[:, lost] = 0.0  # the robot will not run them: their neighbours' speeds make up what they can
     v0 = np.array([s.speed_mm_s for s in strokes])
     target, tol = scene.coating.target_mm, scene.coating.tolerance
     if tree is not None:
         strokes, infl = _refine_tilts(strokes, infl, rasters, part, tree, reach, scene, area, helper, refs)
     helper.idle()  # the final fit and the sequencing are this process's alone
     v = fit_speeds(infl, area, target, v0, tol, v_max_mm_s=p.v_max_mm_s, drop=True)
+    v = np.where(lost, v0, v)  # kept as planned, for the robot stages to report
     before = film_figures(infl @ (1.0 / v0), area, target, tol)
     film = infl @ np.where(np.isfinite(v), 1.0 / v, 0.0)
     after = film_figures(film, area, target, tol)

@@ -92,7 +92,9 @@ class Stroke:
     """One spray pass. positions_mm (n, 3) nozzle; rotations (n, 3, 3) columns x (footprint long axis,
     across), y (travel), z (spray); surface_mm (n, 3) the aimed surface points; speed_mm_s; patch; line:
     the raster line it lies on (0 = the first line across); kind: "raster", or "corner" for a stroke along a
-    concave corner (`corner_stroke`)."""
+    concave corner (`corner_stroke`). reachable: False where the planner's reach test found no tilt that
+    the robot reaches (opl.planning.reach): it stays in the tool path for the robot stages to report, and
+    the speed fit counts on none of its film."""
 
     positions_mm: np.ndarray
     rotations: np.ndarray
@@ -101,6 +103,7 @@ class Stroke:
     patch: int
     line: int
     kind: str = "raster"
+    reachable: bool = True
 
     @property
     def length_mm(self) -> float:
@@ -125,8 +128,8 @@ class Stroke:
         r = self.rotations[::-1].copy()
         r[:, :, 0] *= -1.0
         r[:, :, 1] *= -1.0
-        return Stroke(self.positions_mm[::-1].copy(), r, self.surface_mm[::-1].copy(), self.speed_mm_s,
-                      self.patch, self.line, self.kind)
+        return replace(self, positions_mm=self.positions_mm[::-1].copy(), rotations=r,
+                       surface_mm=self.surface_mm[::-1].copy())
 
 
 @dataclass(frozen=True)

@@ -43,6 +43,47 @@ TILT_TRIGGER = 0.5
 TILT_ENOUGH = 0.9
 
 
+def _extend_off_patch(st: np.ndarray, got: np.ndarray, surf: np.ndarray, normal: np.ndarray, counts: list[int],
+                      plane: PlaneFrame, d2: np.ndarray, d3: np.ndarray, verts: np.ndarray, hv: np.ndarray) -> None:
+    """Aim points and normals (in place) of the samples whose cast missed the patch (a line's run-in and
+    overrun beyond its edges): the line goes on straight along the surface tangent at its nearest hit,
+    with that hit's normal, so the gun keeps its heading and attitude off the patch. A line that misses
+    the patch altogether lies on the patch's plane at the height of the patch nearest to it, spraying along
+    the plane's normal. (Taking the nearest vertex's height and normal instead made run-ins jump between
+    the patch's edge vertices: strokes that doubled back, where the robot must stop and the film blobs.)"""
+    start = 0
+    tree = None
+    for k in counts:
+        sl = np.arange(start, start + k)
+        start += k
+        hits = sl[got[sl]]
+        misses = sl[~got[sl]]
+        if not len(misses):
+            continue
+        if not len(hits):
+            if tree is None:
+                tree = cKDTree(plane.to2d(verts))
+            _, vi = tree.query(st[misses])
+            surf[misses] = plane.to3d(st[misses], np.full(len(misses), float(np.median(hv[vi]))))
+            normal[misses] = plane.normal
+            continue
+        s_along = st[sl] @ d2  # position along the line (mm, in the plane)
+        s_hit = st[hits] @ d2
+        for i in misses:
+            si = float(st[i] @ d2)
+            h = hits[int(np.argmin(np.abs(s_hit - si)))]
+            n = normal[h]
+            t = d3 - float(d3 @ n) * n  # the travel direction in the tangent plane at the hit
+            norm = float(np.linalg.norm(t))
+            along = float(t @ d3) / norm if norm > 1e-9 else 0.0
+            if along < 0.2:  # the surface is nearly across the travel there: stay on the plane
+                surf[i] = surf[h] + (si - float(st[h] @ d2)) * d3
+            else:
+                surf[i] = surf[h] + (si - float(st[h] @ d2)) / along * (t / norm)
+            normal[i] = n
+        del s_along
+
+
 def _map_lines(lines: list[_Line2D], plane: PlaneFrame, theta: float, geom: _PatchGeometry, gun: GunModel,
                speed: float, step: float, patch_index: int, w_mm: float) -> list[Stroke]:
     """Sample the 2D strokes, cast them onto the patch and build the gun poses (opl.planning.raster, step 5)."""
@@ -74,12 +115,9 @@ def _map_lines(lines: list[_Line2D], plane: PlaneFrame, theta: float, geom: _Pat
         bary = trimesh.triangles.points_to_barycentric(tris, hit)
         nv = np.einsum("ij,ijk->ik", bary, geom.vertex_normals[geom.sub.faces[tri_idx]])
         normal[ray_idx] = nv
-    miss = np.flatnonzero(~got)
-    if len(miss):
-        tree = cKDTree(plane.to2d(verts))
-        _, vi = tree.query(st[miss])
-        surf[miss] = plane.to3d(st[miss], hv[vi])
-        normal[miss] = geom.vertex_normals[vi]
+    normal[got] /= np.linalg.norm(normal[got], axis=1, keepdims=True)
+    if not got.all():
+        _extend_off_patch(st, got, surf, normal, counts, plane, d2, d3, verts, hv)
     normal /= np.linalg.norm(normal, axis=1, keepdims=True)
     z0 = -normal
     y = d3[None, :] - np.einsum("ij,j->i", z0, d3)[:, None] * z0
