@@ -120,6 +120,11 @@ def _visible(mesh, apex: np.ndarray, pts: np.ndarray, nrm: np.ndarray, wet: np.n
     return vis
 
 
+#: With more strokes on than this, only this many drop candidates (the best at the current speeds) get
+#: a refit each round.
+DROP_SCREEN = 12
+
+
 def fit_speeds(influence: np.ndarray, areas_mm2: np.ndarray, target_mm: float, speeds_mm_s: np.ndarray,
                tolerance: float = 0.05, slowest: float = SLOWEST, fastest: float = FASTEST,
                v_max_mm_s: float = math.inf, drop: bool = False, thorough: bool = True) -> np.ndarray:
@@ -145,6 +150,14 @@ def fit_speeds(influence: np.ndarray, areas_mm2: np.ndarray, target_mm: float, s
         trial = list(on)
         if len(on) <= 1:
             return best
+        if len(trial) > DROP_SCREEN:
+            # screen first at the current speeds (the film less the stroke's share: O(samples) each) and
+            # refit only the most promising few: a refit per stroke made each round quadratic in strokes
+            u = np.where(np.isfinite(best), 1.0 / best, 0.0)
+            film = rel @ u
+            screened = [float(area[np.abs(film - rel[:, j] * u[j] - 1.0) <= tolerance].sum()) for j in trial]
+            order = np.argsort(-np.asarray(screened), kind="stable")[:DROP_SCREEN]
+            trial = [trial[i] for i in sorted(order)]
         tries = []
         for j in trial:
             keep = on[on != j]

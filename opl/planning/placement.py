@@ -21,7 +21,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from opl.errors import GeometryError
-from opl.geometry.part import _check_raw, paint_mask, read_mesh
+from opl.geometry.part import _check_raw, paint_mask, read_part_mesh
 from opl.robot.kinematics import TWO_PI, inverse_kinematics
 from opl.robot.model import CLEARANCE_MARGIN_MM
 from opl.scene import Scene
@@ -165,16 +165,38 @@ def _clear_at_home(robot, margin_mm: float = 1.0):
     return clear
 
 
+#: Where open sheets are oriented for the placement search: the part's bounding box put this far in front
+#: of the robot (near side, mm) and its bottom this high, centred on y = 0 (the view point is a world point).
+ORIENT_NEAR_MM, ORIENT_BOTTOM_MM = 800.0, 300.0
+
+
+def _oriented(mesh: trimesh.Trimesh, spec) -> trimesh.Trimesh:
+    """The local mesh with its faces oriented as `opl.geometry.orientation.orient_faces` orients them at
+    load time, the view point taken with the part at a nominal spot in front of the robot."""
+    from opl.geometry.orientation import orient_faces
+
+    lo, hi = mesh.bounds
+    shift = np.array([ORIENT_NEAR_MM - lo[0], -0.5 * (lo[1] + hi[1]), ORIENT_BOTTOM_MM - lo[2]])
+    nominal = trimesh.Trimesh(np.asarray(mesh.vertices) + shift, np.asarray(mesh.faces), process=False,
+                              validate=False)
+    got = orient_faces(nominal, view_point_mm=spec.paint.view_point_mm, facing=spec.paint.facing)
+    if not got.flipped_count:
+        return mesh
+    return trimesh.Trimesh(np.asarray(mesh.vertices), got.faces, process=False, validate=False)
+
+
 def place_part(scene: Scene, robot) -> tuple[Scene, Placement | None]:
     """The scene with its part placed for `robot` where its `[part] position_mm` is "auto"
     (`choose_position`), and the Placement; a scene with a position given comes back as it is, with None."""
     spec = scene.part
     if spec.position_mm is not None:
         return scene, None
-    raw = _check_raw(read_mesh(spec.mesh_path), spec, spec.mesh_path.name)
+    raw = _check_raw(read_part_mesh(spec), spec, spec.mesh_path.name)
     rot = Rotation.from_euler("xyz", spec.rotation_rad)
     local = rot.apply(np.asarray(raw.vertices, dtype=float) * (spec.unit_mm * spec.scale))
     mesh = trimesh.Trimesh(local, np.asarray(raw.faces, dtype=np.int64), process=True, validate=False)
+    if spec.orient_faces:  # as loading will: the candidates are scored on the faces as they will be painted
+        mesh = _oriented(mesh, spec)
     found = choose_position(robot, mesh, spec.paint, scene.standoff_mm, scene.source,
                             _clear_at_home(robot, HOME_CLEARANCE_MM))
     return replace(scene, part=replace(spec, position_mm=found.position_mm)), found

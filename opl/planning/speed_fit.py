@@ -25,6 +25,8 @@ FIT_MAX_FACES = 3000
 FIT_STEP_MM = 6.0
 #: A tilt of a strip's stroke is kept when the predicted film gains more than this area fraction.
 TILT_GAIN = 0.002
+#: Of a stroke's tilts, this many (the best at the current speeds) get the quick speed fit that decides.
+TILT_SCREEN = 2
 
 
 @dataclass(frozen=True)
@@ -107,15 +109,25 @@ def _refine_tilts(strokes: list[Stroke], infl: np.ndarray, rasters, part: Part, 
     options = dict(zip(tried, helper.map(_tilt_options, [strokes[j] for j in tried], *refs, scene, pts, nrm)))
 
     fit = (area, target, v0, tol, p.v_max_mm_s)
-    current = _tilt_score(None, infl, 0, *fit)
+    v_now = fit_speeds(infl, area, target, v0, tol, v_max_mm_s=p.v_max_mm_s, thorough=False)
+    current = film_figures(infl @ (1.0 / v_now), area, target, tol)["within_tolerance_area_fraction"]
     for j in tried:
+        if not options[j]:
+            continue
+        # screened at the current speeds (column j swapped: O(samples) each), the best few refitted
+        film = infl @ (1.0 / v_now)
+        screened = [film_figures(film + (col - infl[:, j]) / v_now[j], area, target, tol)
+                    ["within_tolerance_area_fraction"] for _, col in options[j]]
+        keep = sorted(np.argsort(-np.asarray(screened), kind="stable")[:TILT_SCREEN])
+        picked = [options[j][i] for i in keep]
         best = None
-        scores = helper.map(_tilt_score, [col for _, col in options[j]], infl, j, *fit)
-        for (cand, col), got in zip(options[j], scores):
+        scores = helper.map(_tilt_score, [col for _, col in picked], infl, j, *fit)
+        for (cand, col), got in zip(picked, scores):
             if got > current + TILT_GAIN and (best is None or got > best[0]):
                 best = (got, cand, col)
         if best is not None:
             current, strokes[j], infl[:, j] = best[0], best[1], best[2]
+            v_now = fit_speeds(infl, area, target, v0, tol, v_max_mm_s=p.v_max_mm_s, thorough=False)
     return strokes, infl
 
 

@@ -124,3 +124,22 @@ def test_scene_new_leaves_out_zero_area_faces_and_says_so(tmp_path):
     text = (tmp_path / "plate.toml").read_text()
     assert "drop_degenerate_faces = true   # the default: the mesh's 1 zero-area face(s) are left out" in text
     assert load_scene(tmp_path / "plate.toml").part.drop_degenerate_faces
+
+
+def test_a_mesh_with_flipped_faces_is_placed_where_the_original_is(tmp_path, robot):
+    # the search scores the faces as loading will orient them, not as the file winds them
+    import shutil
+
+    from opl.planning.placement import place_part
+    from opl.scene import load_scene as load
+
+    mesh = trimesh.load("scenes/corner.obj", process=False, force="mesh")
+    flipped = trimesh.Trimesh(mesh.vertices, mesh.faces[:, ::-1], process=False)
+    flipped.export(tmp_path / "corner.obj")
+    text = open("scenes/corner.toml").read().replace("position_mm = [1000.0, 0.0, 520.0]", 'position_mm = "auto"')
+    (tmp_path / "corner.toml").write_text(text)
+    shutil.copy("scenes/corner.obj", tmp_path / "original.obj")
+    (tmp_path / "original.toml").write_text(text.replace('"corner.obj"', '"original.obj"'))
+    placed = {name: place_part(load(tmp_path / f"{name}.toml"), robot)[1] for name in ("corner", "original")}
+    assert placed["corner"].position_mm == pytest.approx(placed["original"].position_mm)
+    assert placed["corner"].reachable_fraction == pytest.approx(placed["original"].reachable_fraction)
