@@ -468,6 +468,10 @@ def write_outputs(result, out_dir: Path, *, recording: bool = True, plots: bool 
             written.update(job.join())
             for name, path in written.items():
                 files.add(name, path)
+        if program:  # the program's strokes and transitions, for `opl export` (opl.export.program)
+            from opl.export.program import PROGRAM_FILE, build_program
+
+            files.add(PROGRAM_FILE, write_json(files.tmp(PROGRAM_FILE), build_program(result)))
         report = report_of(result)
         report["outputs"] = sorted([*files.names, "report.json"])
         files.add("report.json", write_json(files.tmp("report.json"), report))

@@ -19,7 +19,7 @@ def read_rows(path):
 def test_run_writes_every_output(small_run):
     names = sorted(p.name for p in small_run.iterdir())
     assert names == sorted(["trajectory.csv", "executed.csv", "coating.csv", "report.json", "recording.rrd",
-                            "film.png", "thickness_histogram.png"])
+                            "film.png", "thickness_histogram.png", "program.json"])
     for name in ("trajectory.csv", "executed.csv"):
         assert (small_run / name).read_text().splitlines()[0] == TRAJ_HEADER
     assert read_rows(small_run / "coating.csv")[0] == [
