@@ -17,6 +17,8 @@ def add_parser(sub) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--no-recording", action="store_true", help="skip recording.rrd")
     p.add_argument("--spawn", action="store_true", help="open the rerun viewer on the recording afterwards")
+    p.add_argument("--export", metavar="FORMAT", help="also write the program for a controller into the run's "
+                   "folder, as `opl export DIR --format FORMAT` does (rapid)")
     p.set_defaults(run=run)
 
 
@@ -99,6 +101,11 @@ def run(args) -> int:
     from opl.commands import import_stages
     from opl.workers import Helper
 
+    if args.export is not None:
+        from opl.export import FORMATS
+
+        if args.export not in FORMATS:  # before the run, not after it
+            raise ConfigError(f"--export {args.export!r}: unknown; known: {', '.join(FORMATS)}")
     import_stages()  # first, so that the helper inherits the modules instead of importing them again
     with Helper.start() as helper:  # the second core: forked now, before any Embree or PyBullet state
         # the CSVs and the recording's motion, which the helper writes while the run goes on
@@ -114,6 +121,10 @@ def run(args) -> int:
             raise
     print(f"opl run {scene.name}:")
     print("\n".join(summary_lines(report, out_dir, time.perf_counter() - STARTED_S)))
+    if args.export is not None:  # from the files just written, as `opl export` reads them
+        from opl.commands.export import export_run
+
+        print(f"  {'program':<19}  {export_run(out_dir, args.export, out_dir)}")
     for u in report["unreachable_strokes"][:10]:
         print(f"  unreachable: {u['reason']}", file=sys.stderr)
     for u in report["skipped_strokes"][:10]:

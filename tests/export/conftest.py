@@ -31,10 +31,11 @@ def _small_scene_writer():
 
 @pytest.fixture(scope="session")
 def small_run_dir(tmp_path_factory) -> Path:
+    """`opl run --export rapid` on the small panel scene: its folder (with small.mod)."""
     folder = tmp_path_factory.mktemp("export_run")
     scene = _small_scene_writer()(folder / "scene")
     out = folder / "out"
-    assert main(["run", str(scene), "--out", str(out), "--no-progress", "--no-recording"]) == 0
+    assert main(["run", str(scene), "--out", str(out), "--no-progress", "--no-recording", "--export", "rapid"]) == 0
     return out
 
 

@@ -54,7 +54,10 @@ def test_program_and_trajectory_of_different_runs(small_run_dir, tmp_path, capsy
 def test_export_writes_the_module_into_the_run_folder_by_default(small_run_dir, tmp_path):
     run = tmp_path / "run"
     shutil.copytree(small_run_dir, run)
+    written_by_run = (run / "small.mod").read_bytes()  # opl run --export rapid
+    (run / "small.mod").unlink()
     done = subprocess.run([sys.executable, "-m", "opl", "export", str(run)], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     assert (run / "small.mod").read_text().startswith("MODULE small\n")
+    assert (run / "small.mod").read_bytes() == written_by_run
     assert sorted(p.name for p in run.iterdir() if p.name.startswith(".")) == []
