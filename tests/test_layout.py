@@ -17,6 +17,7 @@ LAYERS = (
     ("opl.geometry",),
     ("opl.robot",),
     ("opl.io",),
+    ("opl.export",),
     ("opl.studies",),
     ("opl.planning",),
     ("opl.coating",),

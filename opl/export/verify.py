@@ -26,7 +26,8 @@ class Proof:
     """What the check found. targets: robtargets checked; *_error: the largest over them (the stroke
     starts' joint targets included); quadrants_ok: every cf1/cf4/cf6 names the trajectory's quadrant;
     strokes: gun-on stretches (= the run's strokes); program_time_s from the parsed program,
-    trajectory_time_s from trajectory.csv; time_error: their relative difference."""
+    trajectory_time_s from trajectory.csv; time_error: their relative difference; moves_over_limit:
+    MoveAbsJ moves whose \\T is shorter than their slowest joint needs at its velocity limit."""
 
     targets: int
     max_position_error_mm: float
@@ -36,6 +37,7 @@ class Proof:
     strokes: int
     program_time_s: float
     trajectory_time_s: float
+    moves_over_limit: int
 
     @property
     def time_error(self) -> float:
@@ -96,17 +98,18 @@ def prove(module: RapidModule, program, robot) -> Proof:
         if not before or before[-1].kind != "MoveAbsJ":
             raise ConfigError(f"line {order[i].line}: the gun switches on after no joint target")
         compare(np.radians(np.asarray(before[-1].target[0], dtype=float)), s["waypoints"][0]["row"])
+    total_s, over = program_time(module, robot)
     return Proof(targets=n, max_position_error_mm=worst["p"], max_angle_error_deg=worst["a"],
                  max_joint_error_deg=worst["j"], quadrants_ok=bool(quadrants_ok), strokes=len(stretches),
-                 program_time_s=program_time_s(module, robot), trajectory_time_s=float(traj.time_s[-1]))
+                 program_time_s=total_s, trajectory_time_s=float(traj.time_s[-1]), moves_over_limit=over)
 
 
-def program_time_s(module: RapidModule, robot) -> float:
+def program_time(module: RapidModule, robot) -> tuple[float, int]:
     """The program's time from its text alone: each MoveL/PaintL leg's length over its speeddata's tcp
     speed; each MoveAbsJ at its \\T or the slowest joint's time at its velocity limit, the longer (from a
     stroke's end: the joints our IK gives its last robtarget on its confdata). The first move (from wherever
-    the robot stands) is not counted."""
-    total, q, p, last = 0.0, None, None, None
+    the robot stands) is not counted. Returns (time in s, MoveAbsJ moves whose \\T is the shorter)."""
+    total, q, p, last, over = 0.0, None, None, None, 0
     for m in (x for x in module.run_order() if isinstance(x, Move)):
         if m.kind == "MoveAbsJ":
             q_new = np.radians(np.asarray(m.target[0], dtype=float))
@@ -117,6 +120,7 @@ def program_time_s(module: RapidModule, robot) -> float:
             if q is not None:
                 at_limit = float(np.max(np.abs(q_new - q) / robot.velocity_rad_s))
                 total += max(m.time_s or 0.0, at_limit)
+                over += int(m.time_s is not None and m.time_s < at_limit - 1e-4)  # \T is printed to 0.1 ms
             q = q_new
             p = forward_kinematics(robot, q)[0][:3, 3] - robot.base_position_mm
         else:
@@ -126,4 +130,4 @@ def program_time_s(module: RapidModule, robot) -> float:
             if p is not None:
                 total += float(np.linalg.norm(target - p)) / float(module.speeds[m.speed][0])
             p, last = target, m
-    return total
+    return total, over

@@ -38,6 +38,7 @@ def test_every_robtarget_re_solves_onto_the_trajectory(small_export, small_progr
 def test_program_time_from_the_text_is_the_trajectorys(small_export, small_program):
     proof = prove(read_rapid(small_export), small_program, small_program.robot)
     assert proof.time_error <= 0.02, (proof.program_time_s, proof.trajectory_time_s)
+    assert proof.moves_over_limit == 0  # every timed joint move is one the joints can make
 
 
 def test_gun_on_stretches_are_the_strokes_at_their_speeds(small_export, small_program):
