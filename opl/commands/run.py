@@ -46,6 +46,7 @@ def summary_lines(report: dict, out_dir: Path, whole_run_s: float | None = None)
         ("film mean/min/max", f"{th['mean_mm']:.3f} / {th['min_mm']:.3f} / {th['max_mm']:.3f} mm (std {th['std_mm']:.3f})"),
         ("within tolerance", f"{pct(th['within_tolerance_area_fraction'])} of the area to paint, "
                              f"{pct(thc['within_tolerance_area_fraction'])} of the area covered"),
+        ("unpainted", _unpainted_line(report.get("unpainted"))),
         ("paint", f"sprayed {paint['sprayed_mm3'] / 1000:.1f} cm3, deposited {paint['deposited_mm3'] / 1000:.1f} cm3, "
                   f"transfer efficiency {pct(paint['transfer_efficiency'])}"),
         ("tracking error", f"max {report['tracking_error']['max_mm']:.3f} mm, rms {report['tracking_error']['rms_mm']:.3f} mm"),
@@ -65,6 +66,17 @@ def summary_lines(report: dict, out_dir: Path, whole_run_s: float | None = None)
     ]
     width = max(len(k) for k, _ in rows)
     return [f"  {k:<{width}}  {v}" for k, v in rows]
+
+
+def _unpainted_line(unpainted: dict | None) -> str:
+    """How much of the faces to paint got no paint, and why (opl.review.unpainted)."""
+    if not unpainted:
+        return "-"
+    if unpainted["area_mm2"] <= 0.0:
+        return "none"
+    return (f"{unpainted['area_mm2'] / 100:.0f} cm2 (out of reach {unpainted['unreachable_mm2'] / 100:.0f}, "
+            f"strokes left out {unpainted['dropped_mm2'] / 100:.0f}, no stroke sprays it "
+            f"{unpainted['hidden_mm2'] / 100:.0f})")
 
 
 def _placement_line(placement: dict | None) -> str:

@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 
+from opl.review.unpainted import unpainted_section
+
 MAX_LISTED_CONTACTS = 50
 
 
@@ -134,6 +136,7 @@ def build_report(result) -> dict:
         "paint": _paint_section(coating),
         "thickness": thickness_section(coating, painted, target, tol),
         "thickness_covered": thickness_section(coating, covered, target, tol),
+        "unpainted": unpainted_section(result),
         "faces": {
             "total": int(plan.part.n_faces),
             "to_paint": int(painted.sum()),

@@ -4,6 +4,7 @@ the recording, and the film shows the gap."""
 import json
 
 import numpy as np
+import pytest
 from scipy.spatial import cKDTree
 
 from opl.cli import main
@@ -20,6 +21,12 @@ def test_partly_out_of_reach(tmp_path):
     lost = report["unreachable_strokes"]
     assert 1 <= len(lost) < sum(p["strokes"] for p in report["patches"])
     assert all("unreachable" in u["reason"] and "stroke" in u["reason"] for u in lost)
+    # the bare area is put down to the strokes out of reach, and the parts add up
+    bare = report["unpainted"]
+    assert bare["unreachable_mm2"] > 0.0
+    assert bare["area_mm2"] == pytest.approx(bare["unreachable_mm2"] + bare["dropped_mm2"] + bare["hidden_mm2"])
+    below = report["thickness"]["below_tolerance_area_fraction"] * report["thickness"]["area_mm2"]
+    assert bare["area_mm2"] <= below * (1 + 1e-9)
 
     from rerun.chunk import RrdReader
 

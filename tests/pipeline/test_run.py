@@ -55,6 +55,10 @@ def test_report_has_the_promised_fields_and_balances_paint(small_run):
     assert r["joints"]["max_velocity_fraction"] <= 1.0 and r["joints"]["max_acceleration_fraction"] <= 1.0
     assert r["cycle_time_s"] > r["gun_on_time_s"] > 0
     assert r["skipped_strokes"] == []
+    # the unpainted area, independently: coating.csv's samples of the (all painted) panel under 10 % of target
+    bare = rows[:, 7] < 0.1 * r["thickness"]["target_mm"]
+    assert r["unpainted"]["area_mm2"] == pytest.approx(rows[bare, 6].sum(), abs=1e-6)
+    assert r["unpainted"]["unreachable_mm2"] == r["unpainted"]["dropped_mm2"] == 0.0
 
 
 def test_trajectory_csv_keeps_every_limit_at_every_sample(small_run):
@@ -72,6 +76,8 @@ def test_trajectory_csv_keeps_every_limit_at_every_sample(small_run):
     assert np.all(np.abs(a) <= robot.acceleration_rad_s2 * (1 + 1e-6))
     sampled = json.loads((small_run / "report.json").read_text())["joints"]["sampled"]
     assert sampled["samples_over_velocity_limit"] == sampled["samples_over_acceleration_limit"] == 0
+    assert sampled["samples_over_position_limit"] == 0
+    assert np.all((q >= robot.lower_rad - 1e-9) & (q <= robot.upper_rad + 1e-9))
     assert sampled["max_acceleration_fraction"] == pytest.approx((np.abs(a) / robot.acceleration_rad_s2).max(),
                                                                  rel=1e-6)
 
