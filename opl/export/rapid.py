@@ -1,8 +1,8 @@
 """ABB RAPID: a run's program (`opl.export.program.RunProgram`) as one RAPID module.
 
 The module holds the gun as `PERS tooldata` (its tcp and load from the URDF, `opl.export.tool`), one
-`speeddata` per stroke at its commanded tcp speed, and PROCs called from `main`. Each stroke is `MoveL`s
-through its waypoints as robtargets in wobj0 (the robot base frame): mm, the quaternion scalar first,
+`speeddata` per stroke at its commanded tcp speed (a leg the run passes slower gets its own as `\\V`),
+and PROCs called from `main`. Each stroke is `MoveL`s through its waypoints as robtargets in wobj0 (the robot base frame): mm, the quaternion scalar first,
 confdata from the trajectory's own joints at that row (`opl.export.confdata`), `ConfL \\On` so that the
 controller keeps that configuration; `z5` inside a stroke, `fine` at its end. Gun-off transitions are
 `MoveAbsJ` through the run's joint waypoints (joint targets, so the branch is exact), each move given the
@@ -34,6 +34,8 @@ DEFAULT_GUN_SIGNAL = "doGunOn"
 TOOL_NAME = "tGun"
 #: The external axes' field of every target: no external axes (RAPID's "not used" value).
 NO_EAX = "[9E+09,9E+09,9E+09,9E+09,9E+09,9E+09]"
+#: A stroke leg the run passes this much slower than the stroke's speed gets its own tcp speed (MoveL \V).
+SLOWED_FRACTION = 0.01
 #: A robtarget re-solved on its confdata may land this far (rad) from the trajectory's joints.
 CHECK_TOLERANCE_RAD = math.radians(0.01)
 #: speeddata fields besides the tcp speed: reorientation (deg/s), external axes (mm/s, deg/s), as v1000's.
@@ -140,6 +142,14 @@ def _speed_name(k: int) -> str:
     return f"vStroke{k + 1}"
 
 
+def _slowed(a: dict, b: dict, speed_mm_s: float) -> str:
+    """' \\V:=<mm/s>' where the run passes from waypoint a to b slower than the stroke's speed by more
+    than SLOWED_FRACTION (a joint limit, or a stroke end at rest), else ''."""
+    length = math.dist(a["position_mm"], b["position_mm"])
+    v = length / max(b["time_s"] - a["time_s"], 1e-9)
+    return f" \\V:={_num(v, 2)}" if v < (1.0 - SLOWED_FRACTION) * speed_mm_s else ""
+
+
 def _chunks(program, robot, options: RapidOptions) -> list[list[str]]:
     """The program body in pieces that a PROC may not split: the way to the first stroke with it, then
     each further transition with its stroke, then the way to the end."""
@@ -173,7 +183,8 @@ def _chunks(program, robot, options: RapidOptions) -> list[list[str]]:
                 w = pts[i]
                 conf = confdata(robot, traj.q[w["row"]])[0]
                 zone = "fine" if i == len(pts) - 1 else ZONE_STROKE
-                lines.append(f"{move} {robtarget(w['position_mm'], w['quaternion_wxyz'], conf)}, {_speed_name(k)}, "
+                speed = _speed_name(k) + _slowed(pts[i - 1], w, s["speed_mm_s"])
+                lines.append(f"{move} {robtarget(w['position_mm'], w['quaternion_wxyz'], conf)}, {speed}, "
                              f"{zone}, {tool};")
             lines.append(f"SetDO {options.gun_signal}, 0;" if options.gun_style == "setdo" else "SetBrush 0;")
         out.append(lines)

@@ -20,12 +20,14 @@ _NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
 class Move:
     """One motion instruction. kind: "MoveL", "PaintL" or "MoveAbsJ"; target: the robtarget
     ([[x,y,z],[q1..q4],[cf1,cf4,cf6,cfx],[eax]]) or jointtarget ([[j1..j6 deg],[eax]]) as nested lists;
-    speed: the speeddata's name; time_s: its \\T (None without); zone: "fine" or a zone name; line: 1-based."""
+    speed: the speeddata's name; time_s: its \\T, speed_mm_s: its \\V (the tcp speed; None without);
+    zone: "fine" or a zone name; line: 1-based."""
 
     kind: str
     target: list
     speed: str
     time_s: float | None
+    speed_mm_s: float | None
     zone: str
     tool: str
     line: int
@@ -138,14 +140,15 @@ def _move(kind: str, body: str, where: str, line: int) -> Move:
     if len(args) != 3:
         raise ConfigError(f"{where}: {kind} has {len(args)} arguments after its target, want 3 (speed, zone, tool)")
     (speed, sw), (zone, _), (tool, _) = args
-    t = sw.get("T")
-    try:
-        time_s = None if t is None else float(t)
-    except ValueError:
-        raise ConfigError(f"{where}: \\T:={t!r} is not a number") from None
+    values = {}
+    for key in ("T", "V"):
+        try:
+            values[key] = None if key not in sw else float(sw[key])
+        except (TypeError, ValueError):
+            raise ConfigError(f"{where}: \\{key}:={sw[key]!r} is not a number") from None
     if not _NAME.fullmatch(speed) or not _NAME.fullmatch(zone) or not _NAME.fullmatch(tool):
         raise ConfigError(f"{where}: speed, zone and tool must be names, got {speed!r}, {zone!r}, {tool!r}")
-    return Move(kind, target, speed, time_s, zone, tool, line)
+    return Move(kind, target, speed, values["T"], values["V"], zone, tool, line)
 
 
 def parse_rapid(text: str, source: str = "<rapid>") -> RapidModule:

@@ -3,8 +3,8 @@
 Every stroke robtarget is solved by our IK on the configuration its confdata names and compared with the
 trajectory.csv row at that waypoint (program.json says which row): joints, tcp position and orientation,
 and the joint quadrants. The gun-on stretches must be the run's strokes, in order. The program's own time
-is taken from the parsed program alone: MoveL legs at their speeddata's tcp speed, MoveAbsJ moves at their
-\\T or, if longer, the time the slowest joint needs at its velocity limit.
+is taken from the parsed program alone: MoveL legs at their speeddata's tcp speed (or their \\V), MoveAbsJ
+moves at their \\T or, if longer, the time the slowest joint needs at its velocity limit.
 """
 
 from __future__ import annotations
@@ -106,7 +106,7 @@ def prove(module: RapidModule, program, robot) -> Proof:
 
 def program_time(module: RapidModule, robot) -> tuple[float, int]:
     """The program's time from its text alone: each MoveL/PaintL leg's length over its speeddata's tcp
-    speed; each MoveAbsJ at its \\T or the slowest joint's time at its velocity limit, the longer (from a
+    speed (or its \\V); each MoveAbsJ at its \\T or the slowest joint's time at its velocity limit, the longer (from a
     stroke's end: the joints our IK gives its last robtarget on its confdata). The first move (from wherever
     the robot stands) is not counted. Returns (time in s, MoveAbsJ moves whose \\T is the shorter)."""
     total, q, p, last, over = 0.0, None, None, None, 0
@@ -128,6 +128,7 @@ def program_time(module: RapidModule, robot) -> tuple[float, int]:
                 raise ConfigError(f"line {m.line}: speeddata {m.speed!r} is not declared")
             target = np.asarray(m.target[0], dtype=float)
             if p is not None:
-                total += float(np.linalg.norm(target - p)) / float(module.speeds[m.speed][0])
+                v = m.speed_mm_s if m.speed_mm_s is not None else float(module.speeds[m.speed][0])
+                total += float(np.linalg.norm(target - p)) / v
             p, last = target, m
     return total, over

@@ -60,7 +60,8 @@ def _branch(robot, pose, q) -> int:
 
 def hand_made_run(folder: Path, name: str = "tiny panel") -> Path:
     """Two vertical 200 mm strokes at 200 mm/s in front of the robot, sampled at 4 ms by IK, joined by
-    smooth joint moves from and to home; written as a run folder (trajectory.csv, program.json)."""
+    smooth joint moves from and to home; written as a run folder (trajectory.csv, program.json). The second
+    is commanded at 250 mm/s, as if a joint limit had slowed the run to 200 mm/s along all of it."""
     robot = irb52()
     # spray +x (z), strokes along world z (y), the footprint across them (x)
     rot = np.column_stack([np.cross([0.0, 0.0, 1.0], [1.0, 0.0, 0.0]), [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
@@ -88,7 +89,7 @@ def hand_made_run(folder: Path, name: str = "tiny panel") -> Path:
         q_rows += qs
         gun += [True] * n
         strokes.append(SimpleNamespace(patch=0, stroke=k, branch=_branch(robot, pose_matrix(rot, pts[0]), qs[0]),
-                                       flipped=False, speed_mm_s=speed,
+                                       flipped=False, speed_mm_s=speed + 50.0 * k,  # the 2nd run slower
                                        arc_mm=np.linspace(0.0, np.linalg.norm(np.subtract(b, a)), 21)))
     q0, q1 = q_rows[-1], robot.home_q_rad
     steps = max(2, int(math.ceil(1.5 * np.max(np.abs(q1 - q0) / (0.5 * robot.velocity_rad_s)) * RATE_HZ)))

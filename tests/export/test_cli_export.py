@@ -35,8 +35,9 @@ def test_a_play_folder_has_no_program(small_run_dir, tmp_path, capsys):
 
 def test_an_unknown_format_or_option(small_run_dir, tmp_path, capsys):
     _fails(capsys, ["export", str(small_run_dir), "--format", "krl", "--out", str(tmp_path)], "--format 'krl': unknown")
-    _fails(capsys, ["export", str(small_run_dir), "--gun-style", "spray", "--out", str(tmp_path)], "--gun-style 'spray'")
-    _fails(capsys, ["export", str(small_run_dir), "--gun-signal", "1bad", "--out", str(tmp_path)], "--gun-signal '1bad'")
+    run = ["export", str(small_run_dir), "--out", str(tmp_path)]
+    _fails(capsys, [*run, "--gun-style", "spray"], "--gun-style 'spray'")
+    _fails(capsys, [*run, "--gun-signal", "1bad"], "--gun-signal '1bad'")
     assert list(tmp_path.iterdir()) == []
 
 
