@@ -59,30 +59,38 @@ def solve_confdata(robot: RobotModel, pose_world: np.ndarray, conf) -> np.ndarra
     """The joint configuration (6,) rad that reaches a world tcp pose (4, 4) mm on the configuration
     `conf` = [cf1, cf4, cf6, cfx] names, inside the limits (what a controller does with a robtarget under
     ConfL \\On). Raises KinematicsError naming the pose and the confdata where none or several fit."""
-    cf1, cf4, cf6, cfx = (int(c) for c in conf)
-    ik = inverse_kinematics(robot, np.asarray(pose_world, dtype=float).reshape(1, 4, 4))
-    found = []
-    for b in range(N_BRANCHES):
-        q0 = ik.joints[0, b]
-        if np.isnan(q0).any():
-            continue
-        q = np.empty(6)
-        ok = True
-        for j in range(6):
-            cands = q0[j] + TWO_PI * np.arange(-2, 3)
-            keep = (cands >= robot.lower_rad[j] - EDGE_RAD) & (cands <= robot.upper_rad[j] + EDGE_RAD)
-            if j in (0, 3, 5):
-                keep &= _in_quadrant(cands, (cf1, cf4, cf6)[(0, 3, 5).index(j)])
-            if not keep.any():
-                ok = False
-                break
-            q[j] = cands[keep][0]
-        if ok and int(confdata(robot, q)[0, 3]) == cfx:
-            found.append(q)
-    pos = np.asarray(pose_world)[:3, 3]
-    where = f"pose at ({pos[0]:.1f}, {pos[1]:.1f}, {pos[2]:.1f}) mm with confdata [{cf1},{cf4},{cf6},{cfx}]"
-    if not found:
-        raise KinematicsError(f"{where}: no IK solution on that configuration inside the joint limits")
-    if len(found) > 1 and max(np.abs(f - found[0]).max() for f in found) > 1e-6:
-        raise KinematicsError(f"{where}: {len(found)} IK solutions fit it (a singular pose)")
-    return found[0]
+    return solve_confdata_many(robot, np.asarray(pose_world, dtype=float).reshape(1, 4, 4),
+                               np.asarray(conf).reshape(1, 4))[0]
+
+
+def solve_confdata_many(robot: RobotModel, poses_world, confs) -> np.ndarray:
+    """`solve_confdata` for (n, 4, 4) poses and (n, 4) confdata at once: (n, 6) rad. The error names the
+    first pose that fails."""
+    poses = np.asarray(poses_world, dtype=float).reshape(-1, 4, 4)
+    confs = np.asarray(confs, dtype=int).reshape(-1, 4)
+    n = len(poses)
+    joints = inverse_kinematics(robot, poses).joints  # (n, 8, 6), each joint in (-pi, pi]
+    cands = joints[..., None] + TWO_PI * np.arange(-2, 3)  # (n, 8, 6, 5) whole-turn copies
+    lo, hi = robot.lower_rad[:, None] - EDGE_RAD, robot.upper_rad[:, None] + EDGE_RAD
+    with np.errstate(invalid="ignore"):
+        keep = (cands >= lo) & (cands <= hi)
+        for j, c in ((0, 0), (3, 1), (5, 2)):
+            keep[:, :, j, :] &= _in_quadrant(cands[:, :, j, :], confs[:, c][:, None, None])
+    valid = keep.any(axis=-1).all(axis=-1)  # (n, 8): every joint has a copy in its limits and quadrant
+    q = np.take_along_axis(cands, np.argmax(keep, axis=-1)[..., None], axis=-1)[..., 0]  # (n, 8, 6)
+    cfx = confdata(robot, np.nan_to_num(q).reshape(-1, 6))[:, 3].reshape(n, N_BRANCHES)
+    match = valid & (cfx == confs[:, 3][:, None])
+    count = match.sum(axis=1)
+    pick = np.argmax(match, axis=1)
+    out = q[np.arange(n), pick]
+    spread = np.where(match[..., None], np.abs(q - out[:, None, :]), 0.0).max(axis=(1, 2)) if n else np.zeros(0)
+    bad = np.flatnonzero((count == 0) | (spread > 1e-6))
+    if bad.size:
+        i = int(bad[0])
+        pos = poses[i, :3, 3]
+        where = (f"pose at ({pos[0]:.1f}, {pos[1]:.1f}, {pos[2]:.1f}) mm with confdata "
+                 f"[{','.join(str(int(c)) for c in confs[i])}]")
+        if count[i] == 0:
+            raise KinematicsError(f"{where}: no IK solution on that configuration inside the joint limits")
+        raise KinematicsError(f"{where}: {int(count[i])} IK solutions fit it (a singular pose)")
+    return out

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from opl.errors import ConfigError, KinematicsError
-from opl.export.confdata import confdata, solve_confdata
+from opl.export.confdata import confdata, solve_confdata, solve_confdata_many
 from opl.export.tool import gun_tool
 
 SUFFIX = ".mod"
@@ -121,21 +121,30 @@ def check_targets(program, robot) -> float:
     traj = program.trajectory
     worst = 0.0
     for k, s in enumerate(program.data["strokes"]):
-        for w in s["waypoints"]:
-            q_run = traj.q[w["row"]]
-            pose = _printed_pose(w["position_mm"], w["quaternion_wxyz"])
-            pose[:3, 3] += robot.base_position_mm
-            where = f"stroke {k + 1} (patch {s['patch']}, stroke {s['stroke']}), trajectory row {w['row']}"
-            try:
-                q = solve_confdata(robot, pose, confdata(robot, q_run)[0])
-            except KinematicsError as exc:
-                raise KinematicsError(f"{where}: {exc}") from None
-            d = float(np.abs(q - q_run).max())
-            if d > CHECK_TOLERANCE_RAD:
-                raise KinematicsError(f"{where}: the robtarget re-solved on its confdata lands "
-                                      f"{math.degrees(d):.4f} deg from the trajectory's joints")
-            worst = max(worst, d)
+        rows = [w["row"] for w in s["waypoints"]]
+        poses = np.array([_printed_pose(w["position_mm"], w["quaternion_wxyz"]) for w in s["waypoints"]])
+        poses[:, :3, 3] += robot.base_position_mm
+        confs = confdata(robot, traj.q[rows])
+        try:
+            q = solve_confdata_many(robot, poses, confs)
+        except KinematicsError:  # again one by one, to name the row
+            for row, pose, conf in zip(rows, poses, confs):
+                try:
+                    solve_confdata(robot, pose, conf)
+                except KinematicsError as exc:
+                    raise KinematicsError(f"{_stroke_name(k, s)}, trajectory row {row}: {exc}") from None
+            raise
+        d = np.abs(q - traj.q[rows]).max(axis=1)
+        if d.max() > CHECK_TOLERANCE_RAD:
+            i = int(np.argmax(d))
+            raise KinematicsError(f"{_stroke_name(k, s)}, trajectory row {rows[i]}: the robtarget re-solved on its "
+                                  f"confdata lands {math.degrees(d[i]):.4f} deg from the trajectory's joints")
+        worst = max(worst, float(d.max()))
     return worst
+
+
+def _stroke_name(k: int, s: dict) -> str:
+    return f"stroke {k + 1} (patch {s['patch']}, stroke {s['stroke']})"
 
 
 def _speed_name(k: int) -> str:

@@ -16,7 +16,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from opl.errors import ConfigError
-from opl.export.confdata import confdata, solve_confdata
+from opl.export.confdata import confdata, solve_confdata, solve_confdata_many
 from opl.export.rapid_parse import GunSwitch, Move, RapidModule
 from opl.robot.kinematics import forward_kinematics
 
@@ -73,24 +73,29 @@ def prove(module: RapidModule, program, robot) -> Proof:
     quadrants_ok, n = True, 0
     base = robot.base_position_mm
 
-    def compare(q: np.ndarray, row: int) -> None:
-        fk = forward_kinematics(robot, q)[0]
-        worst["p"] = max(worst["p"], float(np.linalg.norm(fk[:3, 3] - traj.tcp_position_mm[row])))
-        rel = Rotation.from_matrix(fk[:3, :3].T @ traj.tcp_rotation[row]).magnitude()
-        worst["a"] = max(worst["a"], math.degrees(float(rel)))
-        worst["j"] = max(worst["j"], math.degrees(float(np.abs(q - traj.q[row]).max())))
+    def compare(q: np.ndarray, rows) -> None:  # q (n, 6) against trajectory rows (n,)
+        q = np.atleast_2d(q)
+        rows = np.atleast_1d(rows)
+        fk = forward_kinematics(robot, q)
+        worst["p"] = max(worst["p"], float(np.linalg.norm(fk[:, :3, 3] - traj.tcp_position_mm[rows], axis=1).max()))
+        rel = Rotation.from_matrix(np.einsum("nji,njk->nik", fk[:, :3, :3], traj.tcp_rotation[rows])).magnitude()
+        worst["a"] = max(worst["a"], math.degrees(float(rel.max())))
+        worst["j"] = max(worst["j"], math.degrees(float(np.abs(q - traj.q[rows]).max())))
 
     for k, (stretch, s) in enumerate(zip(stretches, strokes)):
         wps = s["waypoints"][1:]
         if len(stretch) != len(wps) or any(m.kind not in ("MoveL", "PaintL") for m in stretch):
             raise ConfigError(f"stroke {k + 1}: {len(stretch)} gun-on moves, {len(wps)} waypoints after its start")
-        for move, w in zip(stretch, wps):
-            pose, conf = _pose(move.target)
-            pose[:3, 3] += base
-            q = solve_confdata(robot, pose, conf)
-            compare(q, w["row"])
-            quadrants_ok &= list(confdata(robot, traj.q[w["row"]])[0]) == conf
-            n += 1
+        if not wps:
+            continue
+        parsed = [_pose(move.target) for move in stretch]
+        poses = np.array([p for p, _ in parsed])
+        poses[:, :3, 3] += base
+        confs = np.array([c for _, c in parsed])
+        rows = [w["row"] for w in wps]
+        compare(solve_confdata_many(robot, poses, confs), rows)
+        quadrants_ok &= bool(np.array_equal(confdata(robot, traj.q[rows])[:, :3], confs[:, :3]))
+        n += len(rows)
     # the stroke starts: the joint target each stroke's gun switch follows
     starts = [i for i, item in enumerate(order) if isinstance(item, GunSwitch) and item.value > 0]
     for i, s in zip(starts, strokes):
