@@ -4,10 +4,11 @@ The module holds the gun as `PERS tooldata` (its tcp and load from the URDF, `op
 `speeddata` per stroke at its commanded tcp speed (a leg the run passes slower gets its own as `\\V`),
 and PROCs called from `main`. Each stroke is `MoveL`s through its waypoints as robtargets in wobj0 (the
 robot base frame): mm, the quaternion scalar first, confdata from the trajectory's own joints at that row
-(`opl.export.confdata`), `ConfL \\On` so that the controller keeps that configuration; `z5` inside a stroke, `fine` at its end. Gun-off transitions are
-`MoveAbsJ` through the run's joint waypoints (joint targets, so the branch is exact), each move given the
-run's time for it (`\\T`), `fine` where a stroke starts. The gun is switched with `SetDO` on a signal
-(gun style "setdo") or with RobotWare Paint's `SetBrush` and `PaintL` (gun style "paint").
+(`opl.export.confdata`), `ConfL \\On` so that the controller keeps that configuration; `z5` inside a
+stroke, `fine` at its end. Gun-off transitions are `MoveAbsJ` through the run's joint waypoints (joint
+targets, so the branch is exact), each move given the run's time for it (`\\T`), `fine` where a stroke
+starts. The gun is switched with `SetDO` on a signal (gun style "setdo") or with RobotWare Paint's
+`SetBrush` and `PaintL` (gun style "paint").
 
 Before it writes, every robtarget as printed is solved again by our IK on the configuration its confdata
 names and must land on the trajectory's joints (`check_targets`); one that does not is a KinematicsError.
