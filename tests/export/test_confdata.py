@@ -32,6 +32,24 @@ def test_front_and_back_of_axis_1_follow_the_wrist_centre_from_fk():
     assert np.array_equal(arm_flags(robot, q)[keep, 0], (along_arm < 0)[keep].astype(int))
 
 
+def test_front_and_back_of_the_lower_arm_follow_the_urdf_links_in_pybullet():
+    from opl.robot.visuals import link_poses
+
+    robot = irb52()
+    q = _random_q(robot, 60, seed=4)
+    poses = link_poses(robot, q, ["link_2", "link_3"])  # frames at the j2 and j3 axes
+    shoulder, elbow = poses["link_2"][0], poses["link_3"][0]
+    c = _wrist_centre_from_fk(robot, q)
+    normal = np.column_stack([-np.sin(q[:, 0]), np.cos(q[:, 0]), np.zeros(len(q))])  # j2's axis (y after j1)
+    # in front of the lower arm as at home (lower arm up, wrist centre forward): (elbow - shoulder) x
+    # (centre - shoulder) along +y after j1; behind: the other side
+    side = np.einsum("ij,ij->i", np.cross(elbow - shoulder, c - shoulder), normal)
+    keep = np.abs(side) > 1e3
+    assert keep.sum() > 40
+    assert np.array_equal(arm_flags(robot, q)[keep, 1], (side < 0)[keep].astype(int))
+    assert arm_flags(robot, robot.home_q_rad).tolist() == [[0, 0, 0]]  # ABB's cfx 0 at home
+
+
 def test_cf_quadrants_are_floor_of_quarter_turns():
     robot = irb52()
     q = np.radians([[-135.0, 0, 0, 200.0 - 1e-6, 10, -400.0 + 1e-6], [10.0, 0, 0, -1.0, -10, 91.0]])
