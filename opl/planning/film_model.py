@@ -127,12 +127,17 @@ DROP_SCREEN = 12
 
 def fit_speeds(influence: np.ndarray, areas_mm2: np.ndarray, target_mm: float, speeds_mm_s: np.ndarray,
                tolerance: float = 0.05, slowest: float = SLOWEST, fastest: float = FASTEST,
-               v_max_mm_s: float = math.inf, drop: bool = False, thorough: bool = True) -> np.ndarray:
+               v_max_mm_s: float = math.inf, drop: bool = False, thorough: bool = True,
+               near_mm_s: np.ndarray | None = None) -> np.ndarray:
     """Stroke speeds (k,) that put as much of the area as they can within target +- tolerance (`_fit`);
     with drop, also strokes left out (speed inf): greedily, the stroke whose dropping (and a quick refit
     of the others) gains most, while that gains more than DROP_GAIN of the area (a strip its
-    neighbours' overspray already paints, or a stroke whose own overspray costs more than it paints)."""
-    v = _fit(influence, areas_mm2, target_mm, speeds_mm_s, tolerance, slowest, fastest, v_max_mm_s, thorough)
+    neighbours' overspray already paints, or a stroke whose own overspray costs more than it paints).
+    near_mm_s: speeds (k,) fitted to a nearly equal problem (one column changed): a quick fit (not
+    thorough) then starts from them alone, at the schedule's narrow end, instead of a fresh
+    least-squares start."""
+    v = _fit(influence, areas_mm2, target_mm, speeds_mm_s, tolerance, slowest, fastest, v_max_mm_s, thorough,
+             near_mm_s)
     if not drop:
         return v
     v0 = np.asarray(speeds_mm_s, dtype=float)
@@ -163,7 +168,7 @@ def fit_speeds(influence: np.ndarray, areas_mm2: np.ndarray, target_mm: float, s
             keep = on[on != j]
             vv = np.full(len(v0), np.inf)
             vv[keep] = _fit(influence[:, keep], areas_mm2, target_mm, v0[keep], tolerance, slowest, fastest,
-                            v_max_mm_s, False)
+                            v_max_mm_s, False, best[keep])
             tries.append((within(vv), j))
         got, j = max(tries, key=lambda t: t[0])
         if got <= best_in + DROP_GAIN:
@@ -200,7 +205,8 @@ def _projected_descent(fun, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, iter
 
 
 def _fit(influence: np.ndarray, areas_mm2: np.ndarray, target_mm: float, speeds_mm_s: np.ndarray,
-         tolerance: float, slowest: float, fastest: float, v_max_mm_s: float, thorough: bool = True) -> np.ndarray:
+         tolerance: float, slowest: float, fastest: float, v_max_mm_s: float, thorough: bool = True,
+         near_mm_s: np.ndarray | None = None) -> np.ndarray:
     """Stroke speeds (k,) that put as much of the area as they can within target +- tolerance.
 
     The film is linear in u = 1 / v: film = influence (m, k) @ u (influence at 1 mm/s). Starts: the
@@ -228,10 +234,13 @@ def _fit(influence: np.ndarray, areas_mm2: np.ndarray, target_mm: float, speeds_
     lo = 1.0 / np.minimum(fastest * v0, v_max_mm_s)
     hi = 1.0 / (slowest * v0)
     lo, hi = np.where(used, lo, u0), np.where(used, hi, u0)
-    w = np.sqrt(area)
-    ls = u0.copy()
-    ls[used] = lsq_linear(rel[:, used] * w[:, None], w, bounds=(lo[used], hi[used]), method="bvls").x
     total = float(area.sum())
+    if near_mm_s is not None and not thorough:
+        ls = np.clip(1.0 / np.asarray(near_mm_s, dtype=float), lo, hi)
+    else:
+        w = np.sqrt(area)
+        ls = u0.copy()
+        ls[used] = lsq_linear(rel[:, used] * w[:, None], w, bounds=(lo[used], hi[used]), method="bvls").x
 
     def within(u):
         return float(area[np.abs(rel @ u - 1.0) <= tolerance].sum())
@@ -252,7 +261,8 @@ def _fit(influence: np.ndarray, areas_mm2: np.ndarray, target_mm: float, speeds_
         return f, rel_t @ g
 
     best, best_in = u0, within(u0)
-    starts = [(ls, FIT_SCHEDULE)] + ([(np.clip(u0, lo, hi), FIT_SCHEDULE)] if thorough else [])
+    first = FIT_SCHEDULE[-2:] if (near_mm_s is not None and not thorough) else FIT_SCHEDULE
+    starts = [(ls, first)] + ([(np.clip(u0, lo, hi), FIT_SCHEDULE)] if thorough else [])
     for j in np.flatnonzero(used) if thorough else ():  # each stroke nearly off: another basin to start from
         off = ls.copy()
         off[j] = lo[j]

@@ -121,7 +121,7 @@ def _refine_tilts(strokes: list[Stroke], infl: np.ndarray, rasters, part: Part, 
         keep = sorted(np.argsort(-np.asarray(screened), kind="stable")[:TILT_SCREEN])
         picked = [options[j][i] for i in keep]
         best = None
-        scores = helper.map(_tilt_score, [col for _, col in picked], infl, j, *fit)
+        scores = helper.map(_tilt_score, [col for _, col in picked], infl, j, *fit, v_now)
         for (cand, col), got in zip(picked, scores):
             if got > current + TILT_GAIN and (best is None or got > best[0]):
                 best = (got, cand, col)
@@ -132,13 +132,14 @@ def _refine_tilts(strokes: list[Stroke], infl: np.ndarray, rasters, part: Part, 
 
 
 def _tilt_score(col: np.ndarray | None, infl: np.ndarray, j: int, area: np.ndarray, target: float, v0: np.ndarray,
-                tol: float, v_max_mm_s: float) -> float:
+                tol: float, v_max_mm_s: float, near_mm_s: np.ndarray | None = None) -> float:
     """The tilt search's figure: the predicted area fraction within tolerance after a quick speed fit, with
-    column j of the influence matrix replaced by col (None: as it is)."""
+    column j of the influence matrix replaced by col (None: as it is), started from near_mm_s where given
+    (the speeds fitted before the column changed)."""
     if col is not None:
         infl = infl.copy()
         infl[:, j] = col
-    v = fit_speeds(infl, area, target, v0, tol, v_max_mm_s=v_max_mm_s, thorough=False)
+    v = fit_speeds(infl, area, target, v0, tol, v_max_mm_s=v_max_mm_s, thorough=False, near_mm_s=near_mm_s)
     return film_figures(infl @ (1.0 / v), area, target, tol)["within_tolerance_area_fraction"]
 
 

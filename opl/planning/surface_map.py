@@ -67,21 +67,22 @@ def _extend_off_patch(st: np.ndarray, got: np.ndarray, surf: np.ndarray, normal:
             surf[misses] = plane.to3d(st[misses], np.full(len(misses), float(np.median(hv[vi]))))
             normal[misses] = plane.normal
             continue
-        s_along = st[sl] @ d2  # position along the line (mm, in the plane)
-        s_hit = st[hits] @ d2
-        for i in misses:
-            si = float(st[i] @ d2)
-            h = hits[int(np.argmin(np.abs(s_hit - si)))]
-            n = normal[h]
-            t = d3 - float(d3 @ n) * n  # the travel direction in the tangent plane at the hit
-            norm = float(np.linalg.norm(t))
-            along = float(t @ d3) / norm if norm > 1e-9 else 0.0
-            if along < 0.2:  # the surface is nearly across the travel there: stay on the plane
-                surf[i] = surf[h] + (si - float(st[h] @ d2)) * d3
-            else:
-                surf[i] = surf[h] + (si - float(st[h] @ d2)) / along * (t / norm)
-            normal[i] = n
-        del s_along
+        s_hit = st[hits] @ d2  # positions along the line (mm, in the plane), increasing
+        s_miss = st[misses] @ d2
+        k_ = np.clip(np.searchsorted(s_hit, s_miss), 1, max(1, len(hits) - 1))
+        nearest = np.where(np.abs(s_hit[k_ - 1] - s_miss) <= np.abs(s_hit[np.minimum(k_, len(hits) - 1)] - s_miss),
+                           k_ - 1, np.minimum(k_, len(hits) - 1))
+        h = hits[nearest]
+        n = normal[h]
+        t = d3[None, :] - (n @ d3)[:, None] * n  # the travel direction in the tangent plane at the hit
+        norm = np.linalg.norm(t, axis=1)
+        along = np.where(norm > 1e-9, (t @ d3) / np.maximum(norm, 1e-12), 0.0)
+        step = s_miss - s_hit[nearest]
+        flat = along < 0.2  # the surface is nearly across the travel there: stay on the plane
+        direction = np.where(flat[:, None], d3[None, :], t / np.maximum(norm, 1e-12)[:, None]
+                             / np.where(flat, 1.0, np.maximum(along, 1e-12))[:, None])
+        surf[misses] = surf[h] + step[:, None] * direction
+        normal[misses] = n
 
 
 def _map_lines(lines: list[_Line2D], plane: PlaneFrame, theta: float, geom: _PatchGeometry, gun: GunModel,

@@ -21,7 +21,7 @@ strokes directly.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace, field
 
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
@@ -77,6 +77,7 @@ class SegmentJoints:
     limit_margin_rad: float
     wrist_angle_rad: float
     flipped: bool = False
+    clear: bool | None = None  # the solve's `self_clear` verdict on q (None: not asked)
 
     @property
     def arc_mm(self) -> np.ndarray:
@@ -297,9 +298,10 @@ def _fits(robot: RobotModel, prep: _Prepared, q_near: np.ndarray | None) -> list
 
 
 def _choose(fits: list[tuple[bool, _BranchFit]], q_near: np.ndarray, branch: int | None, self_clear=None):
-    """Best (flip, fit): on `branch` if it fits, else any; most comfortable, then nearest q_near. With
-    `self_clear` (a callable q (m, 6) -> bool), the best one that keeps the arm clear of itself, in that
-    order; where none does, the best one all the same (the collision check reports it)."""
+    """Best (flip, fit, cleared): on `branch` if it fits, else any; most comfortable, then nearest q_near.
+    With `self_clear` (a callable q (m, 6) -> bool), the best one that keeps the arm clear of itself, in
+    that order (cleared True); where none does, the best one all the same (cleared False; the timing
+    leaves such a stroke out where it checks obstacles). cleared is None without self_clear."""
     ok = [(fl, f) for fl, f in fits if f.ok]
     if not ok:
         return None
@@ -312,8 +314,9 @@ def _choose(fits: list[tuple[bool, _BranchFit]], q_near: np.ndarray, branch: int
     if self_clear is not None:
         for c in ordered:
             if self_clear(c[1].q):
-                return c
-    return ordered[0]
+                return (*c, True)
+        return (*ordered[0], False)
+    return (*ordered[0], None)
 
 
 def _same_pose(seg_a: Segment, ka: int, kb: int, seg_b: Segment | None = None) -> bool:
@@ -476,14 +479,14 @@ def solve_toolpath(robot: RobotModel, toolpath: ToolPath, q_start=None, symmetri
         if pick is None:
             unreachable[i] = _unreachable(robot, preps[i, False], [f for _, f in cands])
             continue
-        if require_self_clear and self_clear is not None and not self_clear(pick[1].q):
+        if require_self_clear and pick[2] is False:
             seg = segments[i]
             n = len(seg.positions_mm)
             why = "every branch that reaches it runs the arm into itself (self-collision)"
             unreachable[i] = UnreachableSegment(i, seg.kind, seg.patch, seg.stroke, tuple(range(n)), why,
                                                 np.zeros(n, dtype=bool), (why,) * n)
             continue
-        solved[i] = _to_joints(preps[i, pick[0]], pick[1], pick[0])
+        solved[i] = replace(_to_joints(preps[i, pick[0]], pick[1], pick[0]), clear=pick[2])
         q_prev = pick[1].q[-1]
     if stroke_idx and not solved:
         first = unreachable[stroke_idx[0]]

@@ -17,6 +17,8 @@ Limits: TIMING_LIMIT_FRACTION of the velocity and acceleration limits, and the j
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,15 +63,22 @@ class Move:
         return q, qd, qdd
 
     def extrema(self) -> tuple[np.ndarray, np.ndarray]:
-        """(6,) lowest and highest position of each joint along the move (rad): ruckig's, and where the move
-        starts or ends moving, those of its samples every EXTREMA_SAMPLE_S as well."""
+        """(6,) lowest and highest position of each joint along the move (rad): ruckig's, and those of its
+        jerk-constant phases in closed form (`profile_extrema`), which ruckig's own can miss."""
+        return self._extrema
+
+    def quick_extrema(self) -> tuple[np.ndarray, np.ndarray]:
+        """ruckig's own position extrema (Trajectory.position_extrema): cheap, for comparing candidate
+        moves; the limits are checked with `extrema`."""
+        ext = self.trajectory.position_extrema
+        return np.array([e.min for e in ext]), np.array([e.max for e in ext])
+
+    @functools.cached_property
+    def _extrema(self) -> tuple[np.ndarray, np.ndarray]:
         ext = self.trajectory.position_extrema
         lo, hi = np.array([e.min for e in ext]), np.array([e.max for e in ext])
-        if self.inputs is not None and any(np.any(x[1]) or np.any(x[2]) for x in self.inputs[1:3]):
-            t = np.append(np.arange(0.0, self.duration_s, EXTREMA_SAMPLE_S), self.duration_s)
-            q = np.array([self.trajectory.at_time(float(tk))[0] for tk in t])
-            lo, hi = np.minimum(lo, q.min(axis=0)), np.maximum(hi, q.max(axis=0))
-        return lo, hi
+        plo, phi = profile_extrema(self.trajectory)
+        return np.minimum(lo, plo), np.maximum(hi, phi)
 
 
 def rest(q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -90,7 +99,7 @@ def _ruckig_input(robot: RobotModel, a, b, straight: bool = False) -> ruckig.Inp
     return inp
 
 
-def _ruckig_once(robot: RobotModel, start, target, straight: bool = False) -> Move | None:
+def _ruckig_once(robot: RobotModel, start, target, straight: bool = False, exact: bool = True) -> Move | None:
     traj = ruckig.Trajectory(6)
     try:
         result = ruckig.Ruckig(6).calculate(_ruckig_input(robot, start, target, straight), traj)
@@ -99,15 +108,51 @@ def _ruckig_once(robot: RobotModel, start, target, straight: bool = False) -> Mo
     if result not in _RUCKIG_OK:
         return None
     move = Move(traj, (robot, start, target, straight))
-    lo, hi = move.extrema()
-    if np.any(lo < robot.lower_rad - 1e-9) or np.any(hi > robot.upper_rad + 1e-9):
-        return None
-    return move
+    return move if _inside(robot, move, exact) else None
 
 
-# A move that starts or ends moving is also sampled this often (s) for its position extrema: ruckig's own
-# (Trajectory.position_extrema) can miss the swing past the start that braking from the start velocity makes.
-EXTREMA_SAMPLE_S = 0.002
+def _inside(robot: RobotModel, move: Move, exact: bool = True) -> bool:
+    """Whether the move keeps inside the joint position limits (by ruckig's extrema alone, if not exact)."""
+    lo, hi = move.extrema() if exact else move.quick_extrema()
+    return not (np.any(lo < robot.lower_rad - 1e-9) or np.any(hi > robot.upper_rad + 1e-9))
+
+
+def _phase_extrema(t: np.ndarray, p: np.ndarray, v: np.ndarray, a: np.ndarray, j: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Lowest and highest position per row of jerk-constant phases (each (rows, phases): durations t, start
+    states p, v, a, jerks j): the phase ends and every interior point where the velocity
+    v + a s + j s^2 / 2 is zero."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disc = a * a - 2.0 * j * v
+        root = np.sqrt(np.where(disc >= 0.0, disc, np.nan))
+        cubic = np.abs(j) > 1e-12
+        s1 = np.where(cubic, (-a + root) / j, np.where(np.abs(a) > 1e-12, -v / a, np.nan))
+        s2 = np.where(cubic, (-a - root) / j, np.nan)
+    s = np.stack([np.zeros_like(t), t, s1, s2], axis=-1)  # (rows, phases, 4)
+    ok = np.isfinite(s) & (s >= 0.0) & (s <= t[..., None])
+    s = np.where(ok, s, 0.0)
+    x = p[..., None] + v[..., None] * s + 0.5 * a[..., None] * s * s + j[..., None] * s ** 3 / 6.0
+    live = ok & (t[..., None] > 0.0)
+    lo = np.where(live, x, np.inf).min(axis=(-1, -2))
+    hi = np.where(live, x, -np.inf).max(axis=(-1, -2))
+    return lo, hi
+
+
+def profile_extrema(trajectory) -> tuple[np.ndarray, np.ndarray]:
+    """(dofs,) lowest and highest position of a ruckig Trajectory, from its profiles' jerk-constant phases
+    (and their braking pre-phases) in closed form. Trajectory.position_extrema can miss the swing past a
+    moving start (a j1 running at 0.67 rad/s 10 mrad from its limit was reported at the start position
+    while it swung 30 mrad further)."""
+    n = trajectory.degrees_of_freedom
+    lo, hi = np.full(n, np.inf), np.full(n, -np.inf)
+    for section in trajectory.profiles:
+        for phases in ([(prof.t, prof.p, prof.v, prof.a, prof.j) for prof in section],
+                       [(b.t, b.p, b.v, b.a, b.j) for b in (prof.brake for prof in section)]):
+            k = len(phases[0][0])
+            t, p, v, a, j = (np.array([ph[i][:k] for ph in phases], dtype=float) for i in range(5))
+            got_lo, got_hi = _phase_extrema(t, p, v, a, j)
+            lo, hi = np.minimum(lo, got_lo), np.maximum(hi, got_hi)
+    return lo, hi
 
 
 def _recomputed(robot: RobotModel, start, target, straight: bool = False) -> Move:
@@ -126,13 +171,16 @@ def _clip_state(robot: RobotModel, state, zero_acceleration: bool = False):
     return q, np.clip(qd, -vmax, vmax), qdd
 
 
-def ruckig_move(robot: RobotModel, start, target, straight: bool = False) -> Move | None:
+def ruckig_move(robot: RobotModel, start, target, straight: bool = False, exact: bool = True) -> Move | None:
     """Jerk-limited move between joint states (q, qd, qdd) (each (6,)), or None if ruckig finds none or
     the move would leave the joint position limits. Retries with zero end accelerations. straight: the
-    joints phase-synchronised, so that a move between two rests keeps to the straight joint segment."""
-    move = _ruckig_once(robot, _clip_state(robot, start), _clip_state(robot, target), straight)
+    joints phase-synchronised, so that a move between two rests keeps to the straight joint segment.
+    exact False: the limits by ruckig's own extrema only (a search's candidates; `_inside` checks the one
+    kept)."""
+    move = _ruckig_once(robot, _clip_state(robot, start), _clip_state(robot, target), straight, exact)
     if move is None and (np.any(start[2]) or np.any(target[2])):
-        move = _ruckig_once(robot, _clip_state(robot, start, True), _clip_state(robot, target, True), straight)
+        move = _ruckig_once(robot, _clip_state(robot, start, True), _clip_state(robot, target, True), straight,
+                            exact)
     return move
 
 
@@ -178,7 +226,7 @@ def _overshoot(legs: list[Move], points: np.ndarray) -> np.ndarray:
     """(legs, 6) how far each joint swings beyond the range of its leg's end positions (rad)."""
     out = np.empty((len(legs), 6))
     for i, m in enumerate(legs):
-        lo, hi = m.extrema()
+        lo, hi = m.quick_extrema()  # as the search compares its candidates
         a, b = points[i], points[i + 1]
         out[i] = np.maximum(np.minimum(a, b) - lo, hi - np.maximum(a, b)).clip(min=0.0)
     return out
@@ -216,10 +264,10 @@ def _search_velocities(robot: RobotModel, start, wps: np.ndarray, target, v0: np
         return wps[i - 1], v[i - 1], np.zeros(6)
 
     def leg(i, v):  # leg i (from point i to i + 1), or None if missing or overshooting
-        m = ruckig_move(robot, state(i, v), state(i + 1, v))
+        m = ruckig_move(robot, state(i, v), state(i + 1, v), exact=False)
         if m is None:
             return None
-        lo, hi = m.extrema()
+        lo, hi = m.quick_extrema()
         a, b = points[i], points[i + 1]
         over = np.maximum(np.minimum(a, b) - lo, hi - np.maximum(a, b))
         return None if np.any(over > allowed[i]) else m
@@ -277,6 +325,6 @@ def chain_moves(robot: RobotModel, start, waypoints, target, pass_through: bool 
         if got is None:
             continue
         chain = Chain(tuple(got[0]), got[1])
-        if chain.duration_s < best.duration_s - 1e-9:
+        if chain.duration_s < best.duration_s - 1e-9 and all(_inside(robot, m) for m in chain.moves):
             best = chain
     return best

@@ -50,7 +50,7 @@ STROKE_CHECK_STRIDE = 2
 def time_joint_path(robot: RobotModel, joint_path: JointPath,
                     sample_rate_hz: float = DEFAULT_SAMPLE_RATE_HZ, q_start=None,
                     end_at_home: bool = True, part_mesh=None, floor: bool | None = None,
-                    margin_mm: float = CLEARANCE_MARGIN_MM, map=None) -> JointTrajectory:
+                    margin_mm: float = CLEARANCE_MARGIN_MM, map=None, strokes_cleared: bool = False) -> JointTrajectory:
     """Time `joint_path` into one JointTrajectory sampled every 1 / sample_rate_hz seconds.
 
     The program starts at rest at `q_start` (default: home) and ends at rest at home (or at its last
@@ -63,7 +63,9 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
     left out (JointTrajectory.skipped) and the arm passes its ends with the gun off; raises TimingError
     only if no gun-off move can join what remains.
     map: a map-like callable, map(fn, items) -> list, that may share out the moves' checks (the
-    trajectory is the same without).
+    trajectory is the same without). strokes_cleared: the joint path was solved with a `self_clear` that
+    checks the same obstacles at the same margin (opl.robot.collision.ArmClearance on part_mesh): a
+    stroke it found clear (SegmentJoints.clear) is not checked again.
     """
     if not (math.isfinite(sample_rate_hz) and sample_rate_hz > 0):
         raise ConfigError(f"sample_rate_hz = {sample_rate_hz} must be > 0")
@@ -99,7 +101,7 @@ def time_joint_path(robot: RobotModel, joint_path: JointPath,
                                    self_collision=True)
     try:
         return _timed_program(robot, strokes, gaps, q_start, target_end, moving, timed, skipped, checker,
-                              part_mesh, use_floor, margin_mm, map, sample_rate_hz)
+                              part_mesh, use_floor, margin_mm, map, sample_rate_hz, strokes_cleared)
     finally:
         if checker is not None:
             checker.close()
@@ -121,12 +123,13 @@ def _stroke_contact(checker, seg, stride: int = STROKE_CHECK_STRIDE) -> str:
 
 
 def _timed_program(robot, strokes, gaps, q_start, target_end, moving, timed, skipped, checker, part_mesh,
-                   use_floor, margin_mm, map, sample_rate_hz) -> JointTrajectory:
+                   use_floor, margin_mm, map, sample_rate_hz, strokes_cleared: bool = False) -> JointTrajectory:
     """The body of `time_joint_path` from the strokes' timing on (`checker`: the open ClearanceChecker
     where obstacles are checked, else None)."""
     touching = set()
     for k in range(len(strokes)):
-        why = "" if checker is None else _stroke_contact(checker, strokes[k])
+        known = strokes_cleared and strokes[k].clear is True
+        why = "" if checker is None or known else _stroke_contact(checker, strokes[k])
         if why:  # never run through the part: the stroke is left out and its ends are not passed either
             seg = strokes[k]
             skipped.append(SkippedStroke(seg.patch, seg.stroke, float(seg.arc_mm[-1]), why))

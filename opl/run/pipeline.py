@@ -205,7 +205,7 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
     on_stage("kinematics", joint_path)
     with stage("timing", clock, show_progress) as progress:
         trajectory = time_joint_path(robot, joint_path, part_mesh=mesh,
-                                     map=helper.map if helper.parallel else None)
+                                     map=helper.map if helper.parallel else None, strokes_cleared=True)
         progress(1.0)
     on_stage("trajectory", trajectory)
     collisions, log, samples, coating, frames = _execute_and_coat(scene, robot, trajectory, mesh, samples_task,

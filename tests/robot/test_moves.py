@@ -100,3 +100,21 @@ def test_a_move_braking_from_speed_near_a_limit_stays_inside_it(robot):
     assert move is None  # this one cannot brake in 0.01 rad at the acceleration limit
     lo, _ = ruckig_move(robot, (q, np.array([-0.05, 0.0, 0.0, 0.0, 0.0, 0.0]), np.zeros(6)), rest(target)).extrema()
     assert lo[0] >= robot.lower_rad[0]
+
+
+def test_profile_extrema_bound_dense_samples_of_random_moves(robot):
+    # the closed-form extrema of the jerk-constant phases against 3000 samples of each move
+    from opl.robot.moves import profile_extrema
+
+    rng = np.random.default_rng(5)
+    for k in range(40):
+        q, target = (rng.uniform(robot.lower_rad * 0.8, robot.upper_rad * 0.8) for _ in range(2))
+        v = rng.uniform(-0.5, 0.5, 6) * robot.velocity_rad_s if k % 2 else np.zeros(6)
+        a = rng.uniform(-0.5, 0.5, 6) * robot.acceleration_rad_s2 if k % 3 == 0 else np.zeros(6)
+        move = ruckig_move(robot, (q, v, a), rest(target))
+        if move is None:
+            continue
+        got, _, _ = move.evaluate(np.linspace(0.0, move.duration_s, 3001))
+        lo, hi = profile_extrema(move.trajectory)
+        assert np.all(lo <= got.min(axis=0) + 1e-9) and np.all(hi >= got.max(axis=0) - 1e-9)
+        assert np.all(got.min(axis=0) - lo < 1e-4) and np.all(hi - got.max(axis=0) < 1e-4)
