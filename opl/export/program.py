@@ -26,6 +26,10 @@ FORMAT = "opl-program"
 VERSION = 1
 #: Joint waypoints of a transition: rows where the joint path leaves the chord between kept rows by more.
 TRANSITION_TOLERANCE_DEG = 0.5
+#: What every stroke and transition of program.json holds (`read_run` checks).
+STROKE_KEYS = ("patch", "stroke", "branch", "speed_mm_s", "length_mm", "start_s", "end_s", "first_row", "last_row",
+               "waypoints")
+TRANSITION_KEYS = ("after_stroke", "before_stroke", "route", "start_s", "end_s", "waypoints")
 #: The files `opl export` reads from a run folder.
 PROGRAM_FILE = "program.json"
 TRAJECTORY_FILE = "trajectory.csv"
@@ -173,10 +177,17 @@ def read_run(folder) -> RunProgram:
     _need(len(data["transitions"]) == len(data["strokes"]) + 1, pj,
           f"{len(data['transitions'])} transitions for {len(data['strokes'])} strokes (want one more)")
     for k, s in enumerate(data["strokes"]):
+        missing = [key for key in STROKE_KEYS if not isinstance(s, dict) or key not in s]
+        _need(not missing, pj, f"strokes[{k}]: key {missing[0] if missing else ''!r} missing")
+        _need(isinstance(s["speed_mm_s"], (int, float)) and s["speed_mm_s"] > 0, pj,
+              f"strokes[{k}]: speed_mm_s = {s['speed_mm_s']!r} must be > 0")
         for w in s.get("waypoints", ()):
             _check_row(pj, tc, traj, f"strokes[{k}]", w, robot)
         _need(len(s.get("waypoints", ())) >= 2, pj, f"strokes[{k}] has fewer than 2 waypoints")
     for k, tr in enumerate(data["transitions"]):
+        missing = [key for key in TRANSITION_KEYS if not isinstance(tr, dict) or key not in tr]
+        _need(not missing, pj, f"transitions[{k}]: key {missing[0] if missing else ''!r} missing")
+        _need(len(tr["waypoints"]) >= 1, pj, f"transitions[{k}] has no waypoints")
         for w in tr.get("waypoints", ()):
             _check_row(pj, tc, traj, f"transitions[{k}]", w, robot, joints=True)
     return RunProgram(data=data, trajectory=traj, robot=robot, folder=folder)
@@ -192,6 +203,9 @@ def _check_row(pj: Path, tc: Path, traj, where: str, w: dict, robot, joints: boo
         _need(got.shape == (6,) and np.abs(got - traj.q[row]).max() < 1e-9, pj,
               f"{where}: q_rad at row {row} differs from {tc.name}")
     else:
+        quat = np.asarray(w.get("quaternion_wxyz", ()), dtype=float)
+        _need(quat.shape == (4,) and abs(np.linalg.norm(quat) - 1.0) < 1e-6, pj,
+              f"{where}: quaternion_wxyz at row {row} = {w.get('quaternion_wxyz')!r} is not a unit quaternion")
         got = np.asarray(w.get("position_mm", ()), dtype=float)
         want = traj.tcp_position_mm[row] - robot.base_position_mm
         _need(got.shape == (3,) and np.abs(got - want).max() < 1e-6, pj,

@@ -62,3 +62,19 @@ def test_export_writes_the_module_into_the_run_folder_by_default(small_run_dir, 
     assert (run / "small.mod").read_text().startswith("MODULE small\n")
     assert (run / "small.mod").read_bytes() == written_by_run
     assert sorted(p.name for p in run.iterdir() if p.name.startswith(".")) == []
+
+
+def test_a_program_json_missing_a_key_or_with_a_bad_value(small_run_dir, tmp_path, capsys):
+    import json
+
+    run = tmp_path / "run"
+    shutil.copytree(small_run_dir, run)
+    data = json.loads((run / "program.json").read_text())
+    del data["strokes"][0]["speed_mm_s"]
+    (run / "program.json").write_text(json.dumps(data))
+    _fails(capsys, ["export", str(run), "--out", str(tmp_path / "o")], "strokes[0]: key 'speed_mm_s' missing")
+    data["strokes"][0]["speed_mm_s"] = 300.0
+    data["strokes"][1]["waypoints"][2]["quaternion_wxyz"] = [1.0, 1.0, 0.0, 0.0]
+    (run / "program.json").write_text(json.dumps(data))
+    _fails(capsys, ["export", str(run), "--out", str(tmp_path / "o")], "strokes[1]: quaternion_wxyz at row")
+    assert not (tmp_path / "o").exists()
