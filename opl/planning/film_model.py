@@ -151,7 +151,6 @@ def fit_speeds(influence: np.ndarray, areas_mm2: np.ndarray, target_mm: float, s
     best, best_in = v, within(v)
     while True:
         on = np.flatnonzero(np.isfinite(best))
-        cap = np.minimum(fastest * v0, v_max_mm_s)
         trial = list(on)
         if len(on) <= 1:
             return best

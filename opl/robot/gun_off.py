@@ -3,11 +3,12 @@
 Each is a chain of ruckig jerk-limited point-to-point joint moves with the gun off (opl.robot.moves)
 through the joint path's waypoints (the tool path's lifted points), passed at rest or, where verified
 faster, moving; a chain joins the strokes at their ends with matched velocity and acceleration (the
-joins are made in opl.robot.timing). With a part mesh, every gun-off chain is checked against the part
-and the floor; one that comes within the margin is re-planned along RETRY_ROUTES (lifted twice as far,
-then via the robot's home configuration), unless a stroke it joins is itself in contact, and the route
-with the fewest contacts is kept (JointTrajectory.moves). transition_time_s estimates one rest-to-rest
-move between two poses for the planner's sequencing.
+joins are made in opl.robot.timing). With a part mesh, every gun-off chain is checked against the part,
+the floor and the arm itself; one that comes within the margin is re-planned along RETRY_ROUTES (lifted
+twice as far, then via the robot's home configuration), then, where none clears it, along a free joint
+path (`_free_route`: RRT-Connect in opl.robot.free_path), unless a stroke it joins is itself in contact,
+and the route with the fewest contacts is kept (JointTrajectory.moves). transition_time_s estimates one
+rest-to-rest move between two poses for the planner's sequencing.
 """
 
 from __future__ import annotations
@@ -79,7 +80,8 @@ class GunOffMove:
     where it lies in the program. waypoints: how many it passes through (at rest or moving).
     route: "planned" (the tool path's waypoints), "lift x2" (lifted twice as far back along the
     spray axis), "lift x2 via home" / "lift x4 via home" (and through the robot's home configuration),
-    "direct" (no waypoints: the shortest stay where a stroke it joins is itself in contact).
+    "direct" (no waypoints: the shortest stay where a stroke it joins is itself in contact), "free path"
+    (a collision-free joint path found by search).
     checked: whether it was checked against the obstacles; contact_samples: checked samples (at
     CLEARANCE_CHECK_RATE_HZ, its end states excluded) with a link within the margin (check_collisions
     on the trajectory says which links and how close).
@@ -266,17 +268,6 @@ def _free_route(robot: RobotModel, checker, start, end, strokes: dict, gap: _Gap
             chain = chain_moves(robot, start, vias, end, pass_through=pass_through, straight=straight)
             if chain is not None and _chain_contacts(checker, chain, limit=0) == 0:
                 return chain
-    return None
-    inner = path[(0 if exit_ is not None else 1): (len(path) if entry is not None else len(path) - 1)]
-    step = FREE_ROUTE_STEP_RAD
-    for round_ in range(FREE_ROUTE_ROUNDS):
-        vias = inner if round_ == 0 else densified(path, step)[(0 if exit_ is not None else 1):
-                                                                 (None if entry is not None else -1)]
-        chain = chain_moves(robot, start, vias, end, pass_through=round_ == 0)
-        if chain is not None and _chain_contacts(checker, chain, limit=0) == 0:
-            return chain
-        if round_:
-            step *= 0.5
     return None
 
 

@@ -18,7 +18,6 @@ Limits: TIMING_LIMIT_FRACTION of the velocity and acceleration limits, and the j
 from __future__ import annotations
 
 import functools
-import math
 from dataclasses import dataclass
 
 import numpy as np

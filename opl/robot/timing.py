@@ -11,10 +11,13 @@ waypoints (the tool path's lifted points), passed at rest or, where verified fas
 joins the strokes at their ends with matched velocity and acceleration. Where no chain can join two
 strokes at speed (a move that would overshoot a joint limit), the join speed is halved, down to rest, and
 the stroke slows towards that end (reported as a shortfall).
-With a part mesh, every gun-off chain is checked against the part and the floor; one that comes within
-the margin is re-planned along RETRY_ROUTES (opl.robot.gun_off: lifted twice as far, then via the
-robot's home configuration), unless a stroke it joins is itself in contact, and the route with the
-fewest contacts is kept (JointTrajectory.moves).
+With a part mesh, every stroke's joint path is checked first against the part, the floor and the arm
+itself: a stroke in contact is left out (JointTrajectory.skipped) and its ends are not passed. Every
+gun-off chain is checked too; one that comes within the margin is re-planned along RETRY_ROUTES
+(opl.robot.gun_off: lifted twice as far, then via the robot's home configuration), then on a free joint
+path, and the route with the fewest contacts is kept (JointTrajectory.moves); where none clears a gap,
+the strokes around it are joined at rest (a stroke end running in at speed can carry the arm into the
+part before any route turns it away) and the gap is routed again.
 The program starts and ends at rest (at the robot's home unless told otherwise). It is sampled at a
 fixed step, 250 Hz by default (4 ms, the interpolation period of common robot controllers: at 500 mm/s
 the tool moves 2 mm per sample); the last sample is padded to the step and holds the final rest pose.

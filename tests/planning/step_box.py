@@ -136,11 +136,11 @@ def box_boss_step(unit: str = "mm") -> str:
     ]
     top_loop = loop([(circles[1], True)])
     top_plane = w.add(f"PLANE('',{w.placement((cx, cy, c + h), (0, 0, 1), (1, 0, 0))})")
-    faces.append(w.add(f"ADVANCED_FACE('',(" + w.add(f"FACE_OUTER_BOUND('',{top_loop},.T.)") + f"),{top_plane},.T.)"))
+    faces.append(w.add("ADVANCED_FACE('',(" + w.add(f"FACE_OUTER_BOUND('',{top_loop},.T.)") + f"),{top_plane},.T.)"))
     # the side, counter-clockwise in (angle, height): along the foot, up the seam, back along the top, down
     side_loop = loop([(circles[0], True), (seam, True), (circles[1], False), (seam, False)])
     cylinder = w.add(f"CYLINDRICAL_SURFACE('',{w.placement((cx, cy, c), (0, 0, 1), (1, 0, 0))},{r:.6f})")
-    faces.append(w.add(f"ADVANCED_FACE('',(" + w.add(f"FACE_OUTER_BOUND('',{side_loop},.T.)") + f"),{cylinder},.T.)"))
+    faces.append(w.add("ADVANCED_FACE('',(" + w.add(f"FACE_OUTER_BOUND('',{side_loop},.T.)") + f"),{cylinder},.T.)"))
 
     shell = w.add("CLOSED_SHELL('',({}))".format(",".join(faces)))
     brep = w.add(f"MANIFOLD_SOLID_BREP('box_boss',{shell})")
