@@ -152,21 +152,23 @@ def _speed_name(k: int) -> str:
     return f"vStroke{k + 1}"
 
 
-def _slowed(a: dict, b: dict, speed_mm_s: float) -> str:
-    """' \\V:=<mm/s>' where the run passes from waypoint a to b slower than the stroke's speed by more
-    than SLOWED_FRACTION (a joint limit, or a stroke end at rest), else ''."""
+def _slowed(a: dict, b: dict, speed_mm_s: float) -> str | None:
+    """The tcp speed (mm/s, as printed) at which the run passes from waypoint a to b where that is slower
+    than the stroke's speed by more than SLOWED_FRACTION (a joint limit, or a stroke end at rest), else None."""
     length = math.dist(a["position_mm"], b["position_mm"])
     v = length / max(b["time_s"] - a["time_s"], 1e-9)
-    return f" \\V:={_num(v, 2)}" if v < (1.0 - SLOWED_FRACTION) * speed_mm_s else ""
+    return _num(v, 2) if v < (1.0 - SLOWED_FRACTION) * speed_mm_s else None
 
 
-def _chunks(program, robot, options: RapidOptions) -> list[list[str]]:
-    """The program body in pieces that a PROC may not split: the way to the first stroke with it, then
-    each further transition with its stroke, then the way to the end."""
+def _chunks(program, robot, options: RapidOptions) -> tuple[list[list[str]], dict[str, str]]:
+    """The program body in pieces that a PROC may not split (the way to the first stroke with it, then
+    each further transition with its stroke, then the way to the end), and the speeddata of slowed legs
+    ({name: tcp speed}: PaintL takes no \\V, so in the paint style a slowed leg names its own)."""
     data, traj = program.data, program.trajectory
     tool = f"{TOOL_NAME} \\WObj:=wobj0"
     strokes, transitions = data["strokes"], data["transitions"]
     out: list[list[str]] = []
+    slowed: dict[str, str] = {}
     for k, tr in enumerate(transitions):
         lines = []
         wps = tr["waypoints"]
@@ -193,7 +195,12 @@ def _chunks(program, robot, options: RapidOptions) -> list[list[str]]:
                 w = pts[i]
                 conf = confdata(robot, traj.q[w["row"]])[0]
                 zone = "fine" if i == len(pts) - 1 else ZONE_STROKE
-                speed = _speed_name(k) + _slowed(pts[i - 1], w, s["speed_mm_s"])
+                speed, v = _speed_name(k), _slowed(pts[i - 1], w, s["speed_mm_s"])
+                if v is not None and options.gun_style == "setdo":
+                    speed += f" \\V:={v}"
+                elif v is not None:
+                    speed = f"{speed}_{v.replace('.', 'p')}"
+                    slowed[speed] = v
                 lines.append(f"{move} {robtarget(w['position_mm'], w['quaternion_wxyz'], conf)}, {speed}, "
                              f"{zone}, {tool};")
             lines.append(f"SetDO {options.gun_signal}, 0;" if options.gun_style == "setdo" else "SetBrush 0;")
@@ -201,7 +208,7 @@ def _chunks(program, robot, options: RapidOptions) -> list[list[str]]:
     # the first transition and the first stroke go together, as do the last stroke and the way to the end
     if len(out) > 1:
         out[0:2] = [out[0] + out[1]]
-    return out
+    return out, slowed
 
 
 def rapid_module(program, robot, options: RapidOptions | None = None) -> str:
@@ -211,7 +218,7 @@ def rapid_module(program, robot, options: RapidOptions | None = None) -> str:
     data = program.data
     name = module_name(data["scene"])
     tool = gun_tool(robot)
-    chunks = _chunks(program, robot, options)
+    chunks, slowed = _chunks(program, robot, options)
     procs: list[list[str]] = [[]]
     for chunk in chunks:
         if procs[-1] and len(procs[-1]) + len(chunk) > options.max_proc_lines - 2:
@@ -223,9 +230,9 @@ def rapid_module(program, robot, options: RapidOptions | None = None) -> str:
              "    ! targets in wobj0 (the robot base frame): mm, quaternions scalar first, confdata [cf1,cf4,cf6,cfx]",
              f"    PERS tooldata {TOOL_NAME} := [TRUE,[{_pos(tool.tcp_mm)},{_quat(tool.tcp_quaternion_wxyz)}],"
              f"[{_num(tool.mass_kg, 3)},{_pos(tool.cog_mm)},[1,0,0,0],0,0,0]];"]
-    for k, s in enumerate(data["strokes"]):
-        lines.append(f"    CONST speeddata {_speed_name(k)} := [{_num(s['speed_mm_s'], 2)},{V_ORI_DEG_S},"
-                     f"{V_LEAX_MM_S},{V_REAX_DEG_S}];")
+    speeds = {_speed_name(k): _num(s["speed_mm_s"], 2) for k, s in enumerate(data["strokes"])} | slowed
+    for name_, v in speeds.items():
+        lines.append(f"    CONST speeddata {name_} := [{v},{V_ORI_DEG_S},{V_LEAX_MM_S},{V_REAX_DEG_S}];")
     lines += ["", "    PROC main()", "        ConfJ \\On;", "        ConfL \\On;"]
     lines.append(f"        SetDO {options.gun_signal}, 0;" if options.gun_style == "setdo" else "        SetBrush 0;")
     lines += [f"        Path{i + 1};" for i in range(len(procs))]

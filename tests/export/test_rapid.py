@@ -119,6 +119,10 @@ def test_golden_hand_made_program(tmp_path):
     assert text == GOLDEN.read_text(), "the RAPID output changed: review it, then OPL_UPDATE_GOLDEN=1"
     proof = prove(parse_rapid(text), program, program.robot)
     assert proof.max_position_error_mm <= 0.05 and proof.time_error <= 0.02 and proof.strokes == 2
+    assert "vStroke2 \\V:=200," in text  # the second stroke ran slower than commanded
+    paint = rapid_module(program, program.robot, RapidOptions(gun_style="paint"))
+    assert "CONST speeddata vStroke2_200 := [200," in paint and "\\V" not in paint  # PaintL takes no \\V
+    assert prove(parse_rapid(paint), program, program.robot).time_error <= 1e-3
 
 
 @pytest.mark.parametrize("scene, name", [("panel", "panel"), ("tiny panel", "tiny_panel"), ("3d-chair", "P3d_chair"),
