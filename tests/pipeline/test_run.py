@@ -97,7 +97,7 @@ def test_recording_has_entities_and_frames(small_run):
 def test_same_scene_and_seed_give_identical_outputs(small_scene, small_run, tmp_path):
     out = tmp_path / "again"
     assert main(["run", str(small_scene), "--out", str(out), "--no-progress", "--no-recording"]) == 0
-    for name in ("trajectory.csv", "executed.csv", "coating.csv"):
+    for name in ("trajectory.csv", "executed.csv", "coating.csv", "program.json"):
         assert (out / name).read_bytes() == (small_run / name).read_bytes(), name
     a = json.loads((out / "report.json").read_text())
     b = json.loads((small_run / "report.json").read_text())
@@ -163,7 +163,7 @@ def test_a_run_on_two_processes_gives_the_outputs_of_one(small_scene, tmp_path):
     reports = {h: json.loads((o / "report.json").read_text()) for h, o in outs.items()}
     assert reports["1"]["timing_s"]["processes"] == 2
     assert reports["0"]["timing_s"]["processes"] == 1
-    for name in ("trajectory.csv", "executed.csv", "coating.csv"):
+    for name in ("trajectory.csv", "executed.csv", "coating.csv", "program.json"):
         assert (outs["1"] / name).read_bytes() == (outs["0"] / name).read_bytes(), name
     for r in reports.values():
         r.pop("timing_s")
