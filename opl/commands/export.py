@@ -32,7 +32,7 @@ def export_run(run_dir, fmt: str, out_dir, **options) -> Path:
     if fmt not in FORMATS:
         raise ConfigError(f"--format {fmt!r}: unknown; known: {', '.join(FORMATS)}")
     writer = importlib.import_module(FORMATS[fmt])
-    opts = writer.RapidOptions(**options) if fmt == "rapid" else None
+    opts = writer.Options(**options)
     program = read_run(run_dir)
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():

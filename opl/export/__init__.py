@@ -1,7 +1,9 @@
 """Robot programs from a run: program.json (the run's strokes and transitions, written by `opl run`) and
 one writer per controller language behind `opl export` (`FORMATS`: format name -> writer module).
 
-A writer module has `SUFFIX` (the file name's ending) and `write(program, robot, out_dir, options) -> Path`.
+A writer module has `SUFFIX` (the file name's ending), `Options` (a frozen dataclass of its options,
+checked on construction) and `write(program, robot, out_dir, options) -> Path`; `opl export` passes the
+options its command line names (`--gun-style`, `--gun-signal`, `--brush`).
 """
 
 from __future__ import annotations

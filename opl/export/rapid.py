@@ -69,6 +69,10 @@ class RapidOptions:
             raise ConfigError(f"max_proc_lines = {self.max_proc_lines} must be >= 20")
 
 
+#: The options of this writer, under the name every writer gives them (`opl.export`).
+Options = RapidOptions
+
+
 def module_name(scene_name: str) -> str:
     """The scene's name as a RAPID identifier: letters, digits and _, a letter first, 32 characters at
     most, not a reserved word."""
