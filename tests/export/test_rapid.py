@@ -79,6 +79,17 @@ def test_program_json_has_the_strokes_with_units(small_run_dir, small_program):
         assert np.linalg.norm(np.diff(p, axis=0), axis=1).max() <= 10.0 + s["speed_mm_s"] / data["sample_rate_hz"]
 
 
+def test_program_json_strokes_are_the_reports(small_run_dir):
+    data = json.loads((small_run_dir / "program.json").read_text())
+    report = json.loads((small_run_dir / "report.json").read_text())
+    run = sum(p["strokes"] for p in report["patches"]) - len(report["unreachable_strokes"]) - len(
+        report["skipped_strokes"])
+    assert len(data["strokes"]) == run
+    rows = sum(s["last_row"] - s["first_row"] + 1 for s in data["strokes"])  # the gun-on samples, 4 ms each
+    assert rows / data["sample_rate_hz"] == pytest.approx(report["gun_on_time_s"], abs=1e-6)
+    assert data["duration_s"] == pytest.approx(report["cycle_time_s"], abs=1e-9)
+
+
 def test_tooldata_is_the_urdf_gun_on_the_flange():
     robot = irb52()
     tool = gun_tool(robot)
