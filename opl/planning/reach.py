@@ -27,8 +27,11 @@ class StrokeReach:
         from opl.robot.collision import ArmClearance, shared_self_clearance
 
         self.robot = robot
-        self.arm = shared_self_clearance(robot)
-        self.clearance = None if part_mesh is None else ArmClearance(robot, part_mesh, arm=self.arm)
+        from opl.robot.model import PLANNED_CLEARANCE_MM
+
+        self.arm = shared_self_clearance(robot, PLANNED_CLEARANCE_MM)
+        self.clearance = None if part_mesh is None else ArmClearance(robot, part_mesh, PLANNED_CLEARANCE_MM,
+                                                                      arm=self.arm)
 
     def check(self, stroke: Stroke) -> str:
         from opl.errors import KinematicsError

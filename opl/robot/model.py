@@ -82,6 +82,10 @@ MAX_JOINT_STEP_RAD = 25.0 * _DEG
 TIMING_LIMIT_FRACTION = 0.95
 # A robot link closer than this to the part or the floor is a contact (collision checks, re-planning).
 CLEARANCE_MARGIN_MM = 10.0
+# The run plans with this clearance (the IK's branch choice, the strokes' and moves' checks): the timed
+# trajectory passes between the configurations checked, and the report counts contacts at
+# CLEARANCE_MARGIN_MM on its own samples.
+PLANNED_CLEARANCE_MM = CLEARANCE_MARGIN_MM + 2.0
 
 
 @dataclass(frozen=True, eq=False)

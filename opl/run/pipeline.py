@@ -14,7 +14,7 @@ from opl.coating.engine import simulate_coating
 from opl.coating.film import CoatingMap, FilmFrames
 from opl.coating.record import SprayRecord, coating_sum, record_cuts, split_record
 from opl.errors import KinematicsError, TimingError
-from opl.robot.model import pose_matrix, robot_for
+from opl.robot.model import PLANNED_CLEARANCE_MM, pose_matrix, robot_for
 from opl.planning.assemble import Clearance, build_toolpath
 from opl.planning.planner import Plan, plan
 from opl.planning.patch_geometry import surface_tree
@@ -199,12 +199,12 @@ def run_scene(scene: Scene, *, show_progress: bool = True, film_frames: int = FI
     samples_task = helper.keep(SAMPLES_KEY, sample_surface, mesh, max_edge_for_gun(scene.gun))
     with stage("kinematics", clock, show_progress) as progress:
         # strokes on branches where the arm keeps clear of itself and of the part, where one does
-        with ArmClearance(robot, mesh) as arm:
+        with ArmClearance(robot, mesh, PLANNED_CLEARANCE_MM) as arm:
             joint_path = solve_toolpath(robot, planned.toolpath, self_clear=arm.clear)
         progress(1.0)
     on_stage("kinematics", joint_path)
     with stage("timing", clock, show_progress) as progress:
-        trajectory = time_joint_path(robot, joint_path, part_mesh=mesh,
+        trajectory = time_joint_path(robot, joint_path, part_mesh=mesh, margin_mm=PLANNED_CLEARANCE_MM,
                                      map=helper.map if helper.parallel else None, strokes_cleared=True)
         progress(1.0)
     on_stage("trajectory", trajectory)
