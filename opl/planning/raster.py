@@ -41,8 +41,9 @@ For one patch (opl.planning.segmentation.Patch):
    the two halves add up to the full film when the two rasters are parallel and in phase, and to the
    full film within the half ramps' mismatch otherwise. The coating simulation measures the result.
 5. Surface. Each stroke is sampled every `step_mm` in the plane and each sample is cast along -normal
-   onto the patch's faces (embree). Samples that miss (extensions beyond the patch) keep the height of
-   the nearest patch vertex, so the gun keeps flying level past the edge. The gun axis is the patch's
+   onto the patch's faces (embree). Samples that miss (extensions beyond the patch) carry on straight
+   along the surface tangent at the line's nearest hit, with its gun axis, so the gun keeps its heading
+   and attitude past the edge (`opl.planning.surface_map._extend_off_patch`). The gun axis is the patch's
    face normals smoothed over the footprint scale (a Gaussian of radius `normal_smoothing_mm`, default
    the footprint half-width, interpolated barycentrically), so it does not jitter with the mesh; the
    nozzle sits at the standoff along that axis and sprays along -axis, its long axis across the stroke.
