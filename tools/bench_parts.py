@@ -2,7 +2,7 @@
 parts it was never tuned on.
 
     .venv/bin/python tools/bench_parts.py [--parts NAME ...] [--timeout S] [--keep DIR] [--jobs N]
-                                          [--drop-degenerate-faces]
+                                          [--strict-degenerate-faces]
 
 The corpus is meshes shipped in the pybullet package's data folder (`pybullet_data.getDataPath()`,
 installed with pybullet in .venv/). They are pybullet's, under its zlib licence; none is copied into this
@@ -51,8 +51,8 @@ The summary gives the median and minimum of "within" over the parts that ran, ho
 GOOD_WITHIN, and how many runs are clean: no sample over a joint limit, no contact, and a tracking error
 of at most CLEAN_TRACKING_MM.
 
---drop-degenerate-faces adds `drop_degenerate_faces = true` to every scene (default off: the scenes hold
-only the keys above, and OPL rejects a mesh with zero-area faces).
+--strict-degenerate-faces adds `drop_degenerate_faces = false` to every scene, so that OPL rejects a
+mesh with zero-area faces (by default it leaves them out and the scenes hold only the keys above).
 """
 
 from __future__ import annotations
@@ -146,7 +146,7 @@ def part_scale(extent_m: float) -> float:
     return float(f"{scaled / extent_mm:.6g}")
 
 
-def scene_text(name: str, mesh: Path, scale: float, drop_degenerate: bool) -> str:
+def scene_text(name: str, mesh: Path, scale: float, strict_degenerate: bool) -> str:
     vx, vy, vz = VIEW_POINT_MM
     lines = [
         f'# bench_parts: {name}, pybullet_data mesh (zlib licence); written at bench time',
@@ -157,8 +157,8 @@ def scene_text(name: str, mesh: Path, scale: float, drop_degenerate: bool) -> st
         'units = "m"',
         f"scale = {scale!r}",
     ]
-    if drop_degenerate:
-        lines.append("drop_degenerate_faces = true")
+    if strict_degenerate:
+        lines.append("drop_degenerate_faces = false")
     lines += [
         "",
         "[part.paint]",
@@ -179,11 +179,11 @@ def scene_text(name: str, mesh: Path, scale: float, drop_degenerate: bool) -> st
     return "\n".join(lines)
 
 
-def write_scene(name: str, workdir: Path, drop_degenerate: bool) -> tuple[Path, float]:
+def write_scene(name: str, workdir: Path, strict_degenerate: bool) -> tuple[Path, float]:
     mesh = data_path() / CORPUS[name]
     scale = part_scale(largest_extent_m(mesh))
     path = workdir / f"{name}.toml"
-    path.write_text(scene_text(name, mesh, scale, drop_degenerate))
+    path.write_text(scene_text(name, mesh, scale, strict_degenerate))
     return path, scale
 
 
@@ -225,9 +225,9 @@ def painted_area(report: dict, out: Path) -> tuple[float, bool]:
     return csv_area_mm2(out), True
 
 
-def bench_part(name: str, workdir: Path, timeout_s: float, drop_degenerate: bool) -> Outcome:
+def bench_part(name: str, workdir: Path, timeout_s: float, strict_degenerate: bool) -> Outcome:
     try:
-        scene, scale = write_scene(name, workdir, drop_degenerate)
+        scene, scale = write_scene(name, workdir, strict_degenerate)
     except Exception as exc:  # an unreadable mesh is a row, not the end of the bench
         return Outcome(name, float("nan"), 0.0, error=f"scene: {type(exc).__name__}: {exc}")
     out = workdir / name
@@ -342,8 +342,8 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
                         help=f"wall-clock limit per part, s (default {DEFAULT_TIMEOUT_S:g})")
     parser.add_argument("--keep", type=Path, metavar="DIR", help="keep the scenes and outputs in DIR")
     parser.add_argument("--jobs", type=int, default=1, metavar="N", help="parts run at once (default 1)")
-    parser.add_argument("--drop-degenerate-faces", action="store_true",
-                        help="add drop_degenerate_faces = true to every scene")
+    parser.add_argument("--strict-degenerate-faces", action="store_true",
+                        help="add drop_degenerate_faces = false to every scene (reject zero-area faces)")
     args = parser.parse_args(argv)
     unknown = [p for p in args.parts or () if p not in CORPUS]
     if unknown:
@@ -355,7 +355,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
 
 def run_all(names: list[str], workdir: Path, args: argparse.Namespace) -> list[Outcome]:
     def one(name: str) -> Outcome:
-        o = bench_part(name, workdir, args.timeout, args.drop_degenerate_faces)
+        o = bench_part(name, workdir, args.timeout, args.strict_degenerate_faces)
         state = "ok" if o.error is None else "FAILED"
         print(f"  {name}: {state} in {o.wall_s:.1f} s", file=sys.stderr, flush=True)
         return o
