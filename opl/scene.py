@@ -132,7 +132,7 @@ class PlanningSpec:
 
     segmentation: str = "planar"
     patches: int | str = "auto"
-    max_patches: int = 12
+    max_patches: int = 48
     patch_cost_rad: float = math.radians(1.0)
     curvature_weight_mm: float = 500.0
     normal_weight: float = 1.0
