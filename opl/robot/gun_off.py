@@ -265,10 +265,19 @@ def _free_route(robot: RobotModel, checker, start, end, strokes: dict, gap: _Gap
         for vias, pass_through, straight in ((path[lo:hi], True, False),
                                              (densified(path, FREE_ROUTE_STEP_RAD)[lo:hi], True, False),
                                              (path[lo:hi], False, True)):
-            chain = chain_moves(robot, start, vias, end, pass_through=pass_through, straight=straight)
+            a, b = (start, end) if not straight else (_still(start), _still(end))
+            chain = chain_moves(robot, a, vias, b, pass_through=pass_through, straight=straight)
             if chain is not None and _chain_contacts(checker, chain, limit=0) == 0:
                 return chain
     return None
+
+
+def _still(state):
+    """A joint state at rest (velocity zero within float noise) with its acceleration zeroed too: a
+    stroke joined at rest still ends with toppra's last deceleration, and a leg that starts from it leaves
+    its straight, checked joint segment (the join then steps the acceleration, within its limit)."""
+    q, qd, qdd = state
+    return (q, qd, np.zeros(6)) if np.abs(qd).max() < 1e-9 else state
 
 
 def _open_checker(robot: RobotModel, part_mesh, floor: bool, margin_mm: float):
