@@ -192,3 +192,26 @@ def test_timing_is_deterministic(robot, lifted):
     for name in ("time_s", "q", "qd", "qdd", "gun_on", "patch"):
         np.testing.assert_array_equal(getattr(one, name), getattr(two, name), err_msg=name)
     assert one.moves == two.moves
+
+
+def test_a_still_state_keeps_the_free_route_on_its_straight_segments(robot):
+    # a stroke joined at rest ends with toppra's last deceleration: from (q, 0, a) a phase-synchronised leg
+    # bends off its segment; from the still state it keeps to it, which is what the path search checked
+    from opl.robot.gun_off import _still
+    from opl.robot.moves import chain_moves, rest
+
+    q0 = np.array([0.2, -0.3, -1.0, 0.4, 0.8, 0.1])
+    q1, q2 = q0 + np.array([0.5, 0.3, -0.2, 0.4, -0.3, 0.6]), q0 + np.array([0.9, 0.1, 0.2, -0.2, 0.2, 1.0])
+    moving_off = (q0, np.zeros(6), np.array([1.1, -0.8, 0.6, 0.0, 0.9, 0.0]))
+    assert _still(moving_off)[2].tolist() == [0.0] * 6
+    assert _still((q0, np.full(6, 0.1), np.ones(6)))[2].tolist() == [1.0] * 6  # moving: left as it is
+
+    def off_segment(chain):
+        q, _, _ = chain.moves[0].evaluate(np.linspace(0.0, chain.moves[0].duration_s, 400))
+        d = q1 - q0
+        s = (q - q0) @ d / (d @ d)
+        return float(np.abs(q - (q0 + s[:, None] * d)).max())
+
+    bent = chain_moves(robot, moving_off, [q1], rest(q2), pass_through=False, straight=True)
+    kept = chain_moves(robot, _still(moving_off), [q1], rest(q2), pass_through=False, straight=True)
+    assert off_segment(bent) > 1e-4 and off_segment(kept) < 1e-9
