@@ -234,13 +234,7 @@ def _free_route(robot: RobotModel, checker, start, end, strokes: dict, gap: _Gap
     stroke after it, verified clear at CLEARANCE_CHECK_RATE_HZ; None if no clear chain is found."""
     from opl.robot.free_path import densified, free_path
 
-    ends = []
-    if gap.before is not None:
-        s = strokes[gap.before]
-        ends.append((s, s.positions_mm[-1], s.rotations[-1], s.q[-1]))
-    if gap.after is not None:
-        s = strokes[gap.after]
-        ends.append((s, s.positions_mm[0], s.rotations[0], s.q[0]))
+    ends = _gap_ends(strokes, gap)
     lifted = []
     for s, p, r, q in ends:
         sol = solve_waypoint(robot, p - lift * r[:, 2], r, q, prefer_branch=s.branch)
@@ -302,16 +296,23 @@ def _planned_lift(strokes: list[SegmentJoints], gaps: list[_Gap]) -> float:
     return best
 
 
-def _retry_routes(robot: RobotModel, strokes: list[SegmentJoints], gap: _Gap, lift_default: float):
-    """(name, waypoints (k, 6)) of the RETRY_ROUTES for one gap, those whose lifted points are reachable."""
+def _gap_ends(strokes, gap: _Gap) -> list[tuple]:
+    """(stroke, position (3,), rotation (3, 3), q (6,)) of the stroke ends a gap joins: the end of the
+    stroke before it, then the start of the one after (either may be missing)."""
     ends = []
-    lift = 0.0
     if gap.before is not None:
         s = strokes[gap.before]
         ends.append((s, s.positions_mm[-1], s.rotations[-1], s.q[-1]))
     if gap.after is not None:
         s = strokes[gap.after]
         ends.append((s, s.positions_mm[0], s.rotations[0], s.q[0]))
+    return ends
+
+
+def _retry_routes(robot: RobotModel, strokes: list[SegmentJoints], gap: _Gap, lift_default: float):
+    """(name, waypoints (k, 6)) of the RETRY_ROUTES for one gap, those whose lifted points are reachable."""
+    ends = _gap_ends(strokes, gap)
+    lift = 0.0
     on_axis = []
     for v in gap.vias:
         lifts = [_lift_of(v[1], (p, r)) for _, p, r, _ in ends]
