@@ -120,7 +120,9 @@ class PlanningSpec:
     edge_overspray_across_mm: stroke extension past a free edge along / raster margin across ("auto":
     footprint half-length / effective half-width - spacing, see opl.planning.raster). sharp_edge_rad: a border between two patches
     whose faces meet at a larger angle is treated as a free edge. normal_smoothing_mm: radius of the
-    gun-axis smoothing (None = footprint half-width). time_slack: candidates within this fraction of the
+    gun-axis smoothing (None = footprint half-width). max_gun_tilt_rad: the cone about the planned gun axis
+    within which a stroke that would bring the arm into the part leans first (opl.planning.reach; the
+    tilts chosen on purpose, `reach_tilt`, edge and corner strokes, keep their own bounds). time_slack: candidates within this fraction of the
     fastest compete on G. score_weights: (w1, w2, w3) of G. home_mm: the gun's home point.
     approach_mm: retract distance along the spray axis for approach, retreat and transitions.
     travel_speed_mm_s, accel_mm_s2: gun-off speed and acceleration used for cycle-time estimates only.
@@ -150,6 +152,7 @@ class PlanningSpec:
     edge_overspray_across_mm: float | None = None
     sharp_edge_rad: float = math.radians(30.0)
     normal_smoothing_mm: float | None = None
+    max_gun_tilt_rad: float = math.radians(20.0)
     time_slack: float = 0.05
     score_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
     home_mm: tuple[float, float, float] = (600.0, 0.0, 1100.0)
@@ -507,6 +510,8 @@ def _parse_planning(t: _Table) -> PlanningSpec:
         edge_overspray_across_mm=_auto_number(t, "edge_overspray_across_mm", lo=0.0),
         sharp_edge_rad=math.radians(t.finite("sharp_edge_deg", math.degrees(d.sharp_edge_rad), lo=0.0, hi=180.0)),
         normal_smoothing_mm=_auto_number(t, "normal_smoothing_mm", lo=0.0, lo_open=True),
+        max_gun_tilt_rad=math.radians(t.finite("max_gun_tilt_deg", math.degrees(d.max_gun_tilt_rad), lo=0.0,
+                                               hi=60.0)),
         time_slack=t.finite("time_slack", d.time_slack, lo=0.0),
         score_weights=weights,
         home_mm=t.vector("home_mm", d.home_mm),

@@ -234,10 +234,13 @@ def run(args) -> int:
         print(f"  speeds     fitted {min(v):.0f}..{max(v):.0f} mm/s, {len(fit.dropped)} stroke(s) dropped; predicted film "
               f"within tolerance {fit.before['within_tolerance_area_fraction']:.1%} -> "
               f"{fit.after['within_tolerance_area_fraction']:.1%} of the area (no robot, occlusion included)")
-    tilts = [f for f in result.reach_fixes if f.tilt_rad is not None]
+    leans = [f for f in result.reach_fixes if f.lean_rad is not None]
+    tilts = [f for f in result.reach_fixes if f.tilt_rad is not None and f.lean_rad is None]
     if result.reach_fixes:
-        print(f"  reach      {len(tilts)} stroke(s) tilted into reach, {len(result.reach_fixes) - len(tilts)} "
-              "left out (out of reach, or only with the arm in the part or itself)")
+        print(f"  reach      {len(tilts)} stroke(s) tilted into reach, {len(leans)} leaned clear of the part "
+              f"(within {math.degrees(scene.planning.max_gun_tilt_rad):g} deg), "
+              f"{len(result.reach_fixes) - len(tilts) - len(leans)} left out (out of reach, or only with the "
+              "arm in the part or itself)")
     print(f"  strokes    {result.n_strokes}, spray length {lengths.get('stroke', 0.0) / 1000:.2f} m, "
           f"estimated spray time {sum(r.best.time_s for r in result.rasters):.1f} s")
     print(f"  path       {result.toolpath.length_mm / 1000:.2f} m in total; order {result.sequence.order.tolist()} "

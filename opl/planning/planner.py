@@ -140,6 +140,8 @@ class Plan:
             "reach_tilts": [{"patch": f.patch, "stroke": f.stroke,
                              "tilt_deg": None if f.tilt_rad is None else math.degrees(f.tilt_rad),
                              "pitch_deg": None if f.pitch_rad is None else math.degrees(f.pitch_rad),
+                             "lean_deg": None if f.lean_rad is None else math.degrees(f.lean_rad[0]),
+                             "lean_azimuth_deg": None if f.lean_rad is None else math.degrees(f.lean_rad[1]),
                              "dropped": f.dropped, "reason": f.reason}
                             for f in self.reach_fixes],
             "sequence": {

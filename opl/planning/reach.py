@@ -1,15 +1,20 @@
 """Reach (`reach_tilt`, where the scene names a robot): a reach test from the scene's robot
 (`robot_reach`), and the chosen rasters with every stroke the robot's IK cannot reach tilted about its
-travel axis (or pitched along it) until it can (`reachable_rasters`, one `ReachFix` per such stroke).
+travel axis (or pitched along it) until it can (`reachable_rasters`, one `ReachFix` per such stroke);
+a stroke that would bring the arm into the part first leans within the planning's tilt cone
+(`cone_leans`, `max_gun_tilt_rad`).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
+
+import numpy as np
 
 from opl.geometry.part import Part
 from opl.planning.patterns import with_strokes
-from opl.planning.strokes import PatchRaster, Stroke, pitched, tilted
+from opl.planning.strokes import PatchRaster, Stroke, leaned, pitched, tilted
 from opl.planning.surface_map import TILTS_RAD, stroke_clear
 from opl.scene import Scene
 from opl.toolpath import Segment, ToolPath
@@ -77,6 +82,19 @@ class ReachFix:
     pitch_rad: float | None = None
     dropped: bool = False  # reachable only with the arm touching the part: left out of the program
     reason: str = ""
+    lean_rad: tuple[float, float] | None = None  # (angle, azimuth) of the cone lean that cleared a contact
+    aims_mm: np.ndarray | None = None  # (n, 3) the surface points a dropped stroke aimed at (its unpainted area)
+
+
+def cone_leans(cone_rad: float) -> list[tuple[float, float]]:
+    """The leans (angle, azimuth; rad) tried for a stroke that brings the arm into the part, least first:
+    half the cone toward the footprint's long axis and the travel, both ways, then the cone's rim in eight
+    directions."""
+    if cone_rad <= 0.0:
+        return []
+    quarter = [k * math.pi / 2 for k in (0, 2, 1, 3)]
+    eighth = [k * math.pi / 4 for k in (0, 4, 2, 6, 1, 3, 5, 7)]
+    return [(0.5 * cone_rad, a) for a in quarter] + [(cone_rad, a) for a in eighth]
 
 
 def _reaches(stroke: Stroke, reach: StrokeReach) -> str:
@@ -107,14 +125,22 @@ def reachable_rasters(rasters: tuple[PatchRaster, ...], reach, part: Part, tree,
             why = next(reached)
             if not why:
                 continue
-            fix = pitch = None
-            for tilt in TILTS_RAD[1:]:
-                cand = tilted(s, tilt, scene.standoff_mm)
-                if stroke_clear(part, tree, cand, scene.standoff_mm, p.min_nozzle_z_mm) and reach(cand):
-                    strokes[i], fix, changed = cand, tilt, True
-                    break
-            if fix is None:  # then lean the spray along the travel (the wrist and gun move along the stroke)
-                for angle in TILTS_RAD[1:]:
+            fix = pitch = lean = None
+            if why == "contact":  # first a lean within the tilt cone, in any direction, least first
+                for angle, azimuth in cone_leans(p.max_gun_tilt_rad):
+                    cand = leaned(s, angle, azimuth, scene.standoff_mm)
+                    if stroke_clear(part, tree, cand, scene.standoff_mm, p.min_nozzle_z_mm) and reach(cand):
+                        strokes[i], fix, lean, changed = cand, 0.0, (angle, azimuth), True
+                        break
+            beyond = [a for a in TILTS_RAD[1:] if why != "contact" or abs(a) > p.max_gun_tilt_rad + 1e-9]
+            if fix is None:  # then the reach tilts, with their own bounds (those the cone covered are done)
+                for tilt in beyond:
+                    cand = tilted(s, tilt, scene.standoff_mm)
+                    if stroke_clear(part, tree, cand, scene.standoff_mm, p.min_nozzle_z_mm) and reach(cand):
+                        strokes[i], fix, changed = cand, tilt, True
+                        break
+            if fix is None:  # then along the travel (the wrist and gun move along the stroke)
+                for angle in beyond:
                     cand = pitched(s, angle, scene.standoff_mm)
                     if stroke_clear(part, tree, cand, scene.standoff_mm, p.min_nozzle_z_mm) and reach(cand):
                         strokes[i], fix, pitch, changed = cand, 0.0, angle, True
@@ -123,7 +149,9 @@ def reachable_rasters(rasters: tuple[PatchRaster, ...], reach, part: Part, tree,
                 drop.append(i)
             elif fix is None:
                 strokes[i], changed = replace(s, reachable=False), True
-            fixes.append(ReachFix(r.patch.index, i, fix, pitch, dropped=fix is None and why == "contact", reason=why))
+            dropped = fix is None and why == "contact"
+            fixes.append(ReachFix(r.patch.index, i, fix, pitch, dropped=dropped, reason=why, lean_rad=lean,
+                                  aims_mm=s.surface_mm if dropped else None))
         if drop:
             strokes = [st for i, st in enumerate(strokes) if i not in drop]
             changed = True

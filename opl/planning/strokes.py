@@ -29,6 +29,7 @@ class RasterOptions:
     edge_overspray_across_mm: float | None = None
     sharp_edge_rad: float = math.radians(30.0)
     normal_smoothing_mm: float | None = None
+    max_gun_tilt_rad: float = math.radians(20.0)
     time_slack: float = 0.05
     score_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
     travel_speed_mm_s: float = 500.0
@@ -53,6 +54,7 @@ class RasterOptions:
             edge_overspray_across_mm=spec.edge_overspray_across_mm,
             sharp_edge_rad=spec.sharp_edge_rad,
             normal_smoothing_mm=spec.normal_smoothing_mm,
+            max_gun_tilt_rad=spec.max_gun_tilt_rad,
             time_slack=spec.time_slack,
             score_weights=tuple(spec.score_weights),
             travel_speed_mm_s=spec.travel_speed_mm_s,
@@ -233,6 +235,19 @@ def tilted(stroke: Stroke, tilt_rad: float, standoff_mm: float) -> Stroke:
     z = c * r[:, :, 2] + s_ * r[:, :, 0]
     x = np.cross(r[:, :, 1], z)
     rot = np.stack([x, r[:, :, 1], z], axis=2)
+    return replace(stroke, positions_mm=stroke.surface_mm - standoff_mm * z, rotations=rot)
+
+
+def leaned(stroke: Stroke, angle_rad: float, azimuth_rad: float, standoff_mm: float) -> Stroke:
+    """The stroke with its spray axis leaned by angle_rad toward the direction at azimuth_rad in the gun's
+    x-y plane (0: the footprint's long axis x, as `tilted`; pi / 2: the travel y, as `pitched` the other
+    way), aimed at the same surface points; the travel axis stays as near the old one as the lean allows."""
+    r = stroke.rotations
+    toward = math.cos(azimuth_rad) * r[:, :, 0] + math.sin(azimuth_rad) * r[:, :, 1]
+    z = math.cos(angle_rad) * r[:, :, 2] + math.sin(angle_rad) * toward
+    y = r[:, :, 1] - np.einsum("ij,ij->i", r[:, :, 1], z)[:, None] * z
+    y /= np.linalg.norm(y, axis=1, keepdims=True)
+    rot = np.stack([np.cross(y, z), y, z], axis=2)
     return replace(stroke, positions_mm=stroke.surface_mm - standoff_mm * z, rotations=rot)
 
 

@@ -4,8 +4,9 @@ A film sample of a face to paint is unpainted when its film is below BARE_FRACTI
 such sample is put down to the first of these that applies:
 - unreachable: it lies within the footprint's half-length of the aim line of a stroke the robot could
   not reach (the kinematics left it out);
-- dropped: ... of a stroke left out of the timed program (a stroke that would bring the arm into the
-  part or itself, or one the timing could not run);
+- dropped: ... of a stroke left out of the program (one the planner's reach test found would bring the
+  arm into the part with every lean it tried, one the timing found touching the part or the arm itself,
+  or one the timing could not run);
 - hidden: no such stroke aimed near it: no gun pose the robot ran sprays it (it is hidden from them,
   or lies in a patch the planner could give no stroke).
 The areas are of the film samples (mm^2), so `area_mm2` is part of
@@ -47,7 +48,9 @@ def unpainted_section(result) -> dict:
     skipped = {(s.patch, s.stroke) for s in result.trajectory.skipped}
     pts = samples.points_mm[bare]
     unreachable = _near(pts, _aim_points(strokes, lost, scene.standoff_mm), radius)
-    dropped = ~unreachable & _near(pts, _aim_points(strokes, skipped, scene.standoff_mm), radius)
+    left_out = [f.aims_mm for f in result.plan.reach_fixes if f.dropped and f.aims_mm is not None]
+    aims = np.vstack([_aim_points(strokes, skipped, scene.standoff_mm), *left_out])
+    dropped = ~unreachable & _near(pts, aims, radius)
     hidden = ~unreachable & ~dropped
     a = area[bare]
     return {
