@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from opl.errors import ConfigError
-from opl.gun.models import GUN_PRESETS, MODEL_KINDS, EllipticalBetaGun, GunModel
+from opl.gun.models import GUN_PRESETS, MODEL_KINDS, BetaGun, EllipticalBetaGun, GaussianGun, GunModel
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb")
 #: CAD files, tessellated on load (opl.geometry.cad); they carry their own length unit.
@@ -411,7 +411,14 @@ def _parse_part(t: _Table, base_dir: Path) -> PartSpec:
 _GUN_PARAMS = {
     "elliptical_beta": ("qu_mm_s", "a_mm", "b_mm", "b1", "b2"),
     "parabolic": ("A_mm_s_per_mm2", "cone_angle_deg"),
+    "beta": ("qu_mm_s", "radius_mm", "beta"),
+    "gaussian": ("qu_mm_s", "sigma_x_mm", "sigma_y_mm"),
 }
+#: Exponents of the beta footprints: >= 1 (the other parameters are > 0).
+_GUN_EXPONENTS = ("b1", "b2", "beta")
+#: The tables a gun file (`[gun] file = "GUN.toml"`, as `opl calibrate` writes it) may hold; [fit] is
+#: the calibration's record and is not read.
+GUN_FILE_TABLES = ("gun", "fit")
 
 
 #: Plausible working distances of a spray gun (mm); outside them the gun model is meaningless.
@@ -420,23 +427,62 @@ STANDOFF_RANGE_MM = (20.0, 2000.0)
 
 def gun_at_standoff(gun: GunModel, standoff_mm: float) -> GunModel:
     """The same gun held at another standoff: the cone's geometry scales the footprint by H'/H and the
-    flux is kept, so the peak rate scales by (H/H')^2 (elliptical) or A by (H/H')^4 (parabolic)."""
+    flux is kept, so the peak rate scales by (H/H')^2 (elliptical, beta, Gaussian) or A by (H/H')^4
+    (parabolic, whose R follows from the cone angle)."""
     k = standoff_mm / gun.standoff_mm
     if k == 1.0:
         return gun
     if isinstance(gun, EllipticalBetaGun):
         return replace(gun, qu_mm_s=gun.qu_mm_s / k**2, a_mm=gun.a_mm * k, b_mm=gun.b_mm * k, standoff_mm=standoff_mm)
+    if isinstance(gun, BetaGun):
+        return replace(gun, qu_mm_s=gun.qu_mm_s / k**2, radius_mm=gun.radius_mm * k, standoff_mm=standoff_mm)
+    if isinstance(gun, GaussianGun):
+        return replace(gun, qu_mm_s=gun.qu_mm_s / k**2, sigma_x_mm=gun.sigma_x_mm * k, sigma_y_mm=gun.sigma_y_mm * k,
+                       standoff_mm=standoff_mm)
     return replace(gun, A_mm_s_per_mm2=gun.A_mm_s_per_mm2 / k**4, standoff_mm=standoff_mm)
 
 
-def _parse_gun(t: _Table) -> GunModel:
+def _load_gun_file(t: _Table, base_dir: Path) -> GunModel:
+    """The gun of the gun file that `[gun] file` names (relative to the scene's folder)."""
+    path = Path(t.string("file"))
+    if not path.is_absolute():
+        path = (base_dir / path).resolve()
+    if path.suffix.lower() != ".toml":
+        raise t.fail("file", "must name a gun file (.toml, as opl calibrate writes it)")
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except (FileNotFoundError, IsADirectoryError):
+        raise t.fail("file", f"not found ({path})") from None
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise t.fail("file", f"is not valid TOML ({exc})") from None
+    top = _Table(data, path.name, "")
+    if not top.has("gun"):
+        raise ConfigError(f"{path.name}: [gun] table is missing (a gun file holds [gun] and, optionally, [fit])")
+    for key in GUN_FILE_TABLES:
+        top.has(key)
+    top.close()
+    gun = _parse_gun(top.table("gun"), base_dir=path.parent, allow_file=False)
+    return replace(gun, name=path.stem) if gun.name == "custom" else gun
+
+
+def _parse_gun(t: _Table, base_dir: Path = Path("."), allow_file: bool = True) -> GunModel:
+    """[gun]: a preset, a gun file or a model with all its parameters; a preset's or a file's gun with
+    some parameters replaced and, with standoff_mm, held at that standoff (`gun_at_standoff`)."""
+    if t.has("file") and not allow_file:
+        raise t.fail("file", "a gun file cannot name another gun file")
     preset = t.string("preset", None, choices=tuple(sorted(GUN_PRESETS)))
+    if t.has("file") and preset is not None:
+        raise ConfigError(f"{t.where('file')}: give either file or preset, not both")
     model = t.string("model", None, choices=tuple(MODEL_KINDS))
-    if preset is None and model is None:
-        preset = DEFAULT_GUN_PRESET
-    base = GUN_PRESETS[preset] if preset is not None else None
+    if t.has("file"):
+        base, what = _load_gun_file(t, base_dir), f"gun file {t.data['file']!r}"
+    else:
+        if preset is None and model is None:
+            preset = DEFAULT_GUN_PRESET
+        base, what = (GUN_PRESETS[preset] if preset is not None else None), f"preset {preset!r}"
     if base is not None and model is not None and not isinstance(base, MODEL_KINDS[model]):
-        raise t.fail("model", f"does not match preset {preset!r}")
+        raise t.fail("model", f"does not match {what}")
     kind = model or next(k for k, cls in MODEL_KINDS.items() if isinstance(base, cls))
     standoff = t.finite("standoff_mm", None, lo=0.0, lo_open=True, required=base is None)
     if standoff is not None and not STANDOFF_RANGE_MM[0] <= standoff <= STANDOFF_RANGE_MM[1]:
@@ -444,10 +490,13 @@ def _parse_gun(t: _Table) -> GunModel:
                                     f"{STANDOFF_RANGE_MM[1]:g} mm (a spray gun's working distance)")
     values = {}
     for key in _GUN_PARAMS[kind]:
-        lo = 1.0 if key in ("b1", "b2") else 0.0
-        v = t.finite(key, None, lo=lo, lo_open=key not in ("b1", "b2"), required=base is None)
+        lo = 1.0 if key in _GUN_EXPONENTS else 0.0
+        v = t.finite(key, None, lo=lo, lo_open=key not in _GUN_EXPONENTS, required=base is None)
         if v is not None:
             values[key] = v
+    te = t.finite("transfer_efficiency", None, lo=0.0, hi=1.0, lo_open=True)
+    if te is not None:
+        values["transfer_efficiency"] = te
     if "cone_angle_deg" in values:
         if values["cone_angle_deg"] >= 180.0:
             raise t.fail("cone_angle_deg", "must be < 180")
@@ -581,7 +630,7 @@ def parse_scene(data: dict, source: str = "scene.toml", base_dir: Path | str = "
         name=name,
         source=source,
         part=_parse_part(top.table("part"), base_dir),
-        gun=_parse_gun(top.table("gun")),
+        gun=_parse_gun(top.table("gun"), base_dir),
         coating=_parse_coating(top.table("coating")),
         planning=_parse_planning(top.table("planning")),
         robot=_parse_robot(top.table("robot"), base_dir),

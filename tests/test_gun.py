@@ -7,10 +7,12 @@ import pytest
 from scipy.integrate import dblquad, quad
 
 from opl.errors import ConfigError
-from opl.gun.models import GUN_PRESETS, EllipticalBetaGun, ParabolicGun, gun_preset
+from opl.gun.models import GUN_PRESETS, BetaGun, EllipticalBetaGun, GaussianGun, ParabolicGun, gun_preset
 
 GUNS = [GUN_PRESETS["gasparetto2010"], GUN_PRESETS["paper_corner"],
-        EllipticalBetaGun(qu_mm_s=1.0, a_mm=80.0, b_mm=60.0, b1=1.0, b2=1.5, standoff_mm=150.0)]
+        EllipticalBetaGun(qu_mm_s=1.0, a_mm=80.0, b_mm=60.0, b1=1.0, b2=1.5, standoff_mm=150.0),
+        BetaGun(qu_mm_s=1.3, radius_mm=90.0, beta=2.2, standoff_mm=200.0, name="beta"),
+        GaussianGun(qu_mm_s=0.8, sigma_x_mm=45.0, sigma_y_mm=20.0, standoff_mm=200.0, name="gauss")]
 
 
 @pytest.mark.parametrize("gun", GUNS, ids=lambda g: g.name + str(g.half_width_mm))
@@ -68,3 +70,12 @@ def test_invalid_parabolic_and_unknown_preset():
         ParabolicGun(A_mm_s_per_mm2=1e-4, standoff_mm=200.0, cone_angle_rad=4.0)
     with pytest.raises(ConfigError, match="unknown gun preset 'nope'"):
         gun_preset("nope")
+
+
+def test_beta_flux_is_pi_qu_r2_over_beta_and_transfer_efficiency_charges_the_spray():
+    g = BetaGun(qu_mm_s=1.3, radius_mm=90.0, beta=2.2, standoff_mm=200.0, transfer_efficiency=0.5)
+    assert g.flux_mm3_s() == pytest.approx(math.pi * 1.3 * 90.0**2 / 2.2, rel=1e-12)
+    assert g.sprayed_mm3_s() == pytest.approx(2 * g.flux_mm3_s(), rel=1e-12)
+    for bad in (0.0, 1.5, float("nan")):
+        with pytest.raises(ConfigError, match="transfer_efficiency"):
+            GaussianGun(qu_mm_s=1.0, sigma_x_mm=40.0, sigma_y_mm=20.0, standoff_mm=200.0, transfer_efficiency=bad)

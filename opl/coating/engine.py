@@ -8,8 +8,8 @@ gun_on[i]. Output: a `CoatingMap` (`opl.coating.film`).
 
 Film at sample s: T_s = integral over the sprayed time of rate(pose(t), s) dt, with the rate law of
 `opl.gun.deposition.deposition_rate` (flux-conserving transfer from the reference plane to any surface), and
-zero while the segment from the apex to s is blocked by the part. Paint balance: sprayed = flux x gun-on
-time, deposited = sum of film x area, transfer efficiency = deposited / sprayed. The integral is a sum
+zero while the segment from the apex to s is blocked by the part. Paint balance: sprayed = flux / the gun's
+transfer efficiency (`GunModel.sprayed_mm3_s`, 1 unless a calibration measured it) x gun-on time, deposited = sum of film x area, transfer efficiency = deposited / sprayed. The integral is a sum
 over the poses of the time quadrature (`opl.coating.quadrature.spray_quadrature`).
 
 Culling. The samples sit in a tree (`opl.coating.culling`: leaves of LEAF_SIZE samples along a Morton
@@ -55,7 +55,7 @@ from typing import Callable
 import numpy as np
 
 from opl.errors import ConfigError
-from opl.gun.models import EllipticalBetaGun, GunModel, ParabolicGun
+from opl.gun.models import BetaGun, EllipticalBetaGun, GaussianGun, GunModel, ParabolicGun
 from opl.geometry.samples import SurfaceSamples
 from opl.geometry.terrain import build_occluders
 from opl.geometry.visibility import leaves_on_pieces
@@ -86,7 +86,7 @@ def _cone_tans(gun: GunModel) -> tuple[float, float, bool]:
     """tan of the footprint's half-angles along x and y (with margin), and whether the footprint is the
     ellipse (x / a)^2 + (y / b)^2 < 1 (else only the bounding rectangle is assumed)."""
     scale = (1.0 + CONE_MARGIN) / gun.standoff_mm
-    elliptic = isinstance(gun, (EllipticalBetaGun, ParabolicGun))
+    elliptic = isinstance(gun, (EllipticalBetaGun, ParabolicGun, GaussianGun))
     return gun.half_width_mm * scale, gun.half_length_mm * scale, elliptic
 
 
@@ -427,6 +427,8 @@ def simulate_coating(
         raise ConfigError(f"max_floats = {max_floats!r} must be >= 1000")
     if occlusion is not None and occlusion not in OCCLUSION_BACKENDS:
         raise ConfigError(f"occlusion backend {occlusion!r} not in {OCCLUSION_BACKENDS} (or None)")
+    if isinstance(gun, BetaGun):
+        gun = gun.as_elliptical()  # the same footprint, through the inlined double-beta kernel
     quad = spray_quadrature(gun, record, step_fraction)
     if occlusion_step_mm is None:
         occlusion_step_mm = OCCLUSION_STEP_FRACTION * gun.half_length_mm
@@ -473,7 +475,7 @@ def simulate_coating(
         progress(1.0)
 
     film = engine.film[:-1]
-    sprayed = gun.flux_mm3_s() * record.gun_on_time_s
+    sprayed = gun.sprayed_mm3_s() * record.gun_on_time_s  # the flux over the transfer efficiency
     deposited = float(np.dot(film, samples.areas_mm2))
     return CoatingMap(
         thickness_mm=film,

@@ -8,7 +8,7 @@ import pytest
 from opl.coating.engine import _Engine
 from opl.coating.quadrature import _exp_rotation, _log_rotation, _nearest_rotation, spray_quadrature
 from opl.gun.deposition import rate_in_gun_frame
-from opl.gun.models import GUN_PRESETS, EllipticalBetaGun, ParabolicGun
+from opl.gun.models import GUN_PRESETS, EllipticalBetaGun, GaussianGun, ParabolicGun
 from opl.geometry.samples import sample_surface
 
 from .helpers import line_record, plane_mesh
@@ -19,6 +19,7 @@ GUNS = [
     EllipticalBetaGun(qu_mm_s=1.0, a_mm=80.0, b_mm=30.0, b1=1.0, b2=1.0, standoff_mm=180.0, name="flat"),
     EllipticalBetaGun(qu_mm_s=1.5, a_mm=60.0, b_mm=60.0, b1=1.0, b2=2.5, standoff_mm=250.0, name="b1_1"),
     ParabolicGun(A_mm_s_per_mm2=1e-5, standoff_mm=150.0, cone_angle_rad=0.6, name="parab"),
+    GaussianGun(qu_mm_s=1.2, sigma_x_mm=40.0, sigma_y_mm=15.0, standoff_mm=200.0, name="gauss"),
 ]
 
 
