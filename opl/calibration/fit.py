@@ -132,8 +132,10 @@ MODEL_SPECS: dict[str, ModelSpec] = {
         starts=_starts_elliptical,
         across_only=Unseparated(("qu_mm_s", "b_mm", "b2"), "qu_mm_s * b_mm * B(1/2, b2)", "mm^2/s",
                                 lambda p: p["qu_mm_s"] * p["b_mm"] * beta_fn(0.5, p["b2"])),
-        along_only=Unseparated(("qu_mm_s", "a_mm"), "qu_mm_s * a_mm", "mm^2/s",
-                               lambda p: p["qu_mm_s"] * p["a_mm"]),
+        # at 90 the profile is qu a F(x / b; b1, b2) with F(0) = B(1/2, b1): the product with a, whose
+        # value at the centre is the film there times v; b1 shows only weakly in the shape
+        along_only=Unseparated(("qu_mm_s", "a_mm"), "qu_mm_s * a_mm * B(1/2, b1)", "mm^2/s",
+                               lambda p: p["qu_mm_s"] * p["a_mm"] * beta_fn(0.5, p["b1"])),
         exponents=("b1", "b2"),
     ),
     "beta": ModelSpec(
