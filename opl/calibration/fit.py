@@ -30,7 +30,7 @@ from scipy.optimize import least_squares
 from scipy.special import beta as beta_fn
 
 from opl.calibration.profile import film_across_stroke, is_across, is_along
-from opl.calibration.stripes import Stripe, check_stripes
+from opl.calibration.stripes import Stripe, check_stripes, coverage_warnings
 from opl.errors import ConfigError
 from opl.gun.models import BetaGun, EllipticalBetaGun, GaussianGun, GunModel
 
@@ -189,7 +189,8 @@ class CalibrationFit:
     given, not fitted; unseparated: per product, its parameters, value and standard error; trade_offs:
     (p, q, correlation) of separated but strongly correlated parameters. gun: the fitted gun (with the
     measured transfer efficiency), None while some parameter is not separated. rmse_mm, r2: over every
-    reading; aic, bic: see the module docstring; k: fitted parameters."""
+    reading; aic, bic: see the module docstring; k: fitted parameters; warnings: about the data
+    (`coverage_warnings`)."""
 
     model: str
     standoff_mm: float
@@ -208,6 +209,7 @@ class CalibrationFit:
     transfer_efficiency: float | None
     gun: GunModel | None
     rotations: str = field(default="")
+    warnings: tuple[str, ...] = ()
 
     @property
     def identified(self) -> bool:
@@ -229,6 +231,7 @@ class CalibrationFit:
             "fitted_parameters": self.k,
             "readings": self.readings,
             "transfer_efficiency": self.transfer_efficiency,
+            "warnings": list(self.warnings),
             "stripes": [s.as_dict() for s in self.stripes],
         }
 
@@ -380,7 +383,7 @@ def fit_stripes(stripes: list[Stripe], model: str, standoff_mm: float | None = N
         tot = float(np.sum((s.thickness_mm - s.thickness_mm.mean()) ** 2))
         stripe_fits.append(StripeFit(
             stripe=s, fitted_mm=f, rmse_mm=float(np.sqrt(np.mean(r**2))),
-            r2=float(1 - np.sum(r**2) / tot) if tot > 0 else float("nan"),
+            r2=float(1 - np.sum(r**2) / tot) if tot > 1e-18 * s.count * s.peak_mm**2 else float("nan"),
             transfer_efficiency=s.transfer_efficiency(),
             transfer_efficiency_fit=None if s.flow_mm3_s is None else flux / s.flow_mm3_s))
     te = transfer_efficiency(stripes)
@@ -393,7 +396,8 @@ def fit_stripes(stripes: list[Stripe], model: str, standoff_mm: float | None = N
         r2=float(1 - np.sum(resid**2) / ss_tot) if ss_tot > 0 else float("nan"),
         aic=n * math.log(rss_w / n) + 2 * k if rss_w > 0 else -math.inf,
         bic=n * math.log(rss_w / n) + k * math.log(n) if rss_w > 0 else -math.inf,
-        k=k, readings=n, stripes=tuple(stripe_fits), transfer_efficiency=te, gun=gun, rotations=rotations)
+        k=k, readings=n, stripes=tuple(stripe_fits), transfer_efficiency=te, gun=gun, rotations=rotations,
+        warnings=tuple(coverage_warnings(stripes)))
 
 
 def transfer_efficiency(stripes: list[Stripe]) -> float | None:

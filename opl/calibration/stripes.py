@@ -51,6 +51,24 @@ class Stripe:
         return None if self.flow_mm3_s is None else self.deposited_mm3_s() / self.flow_mm3_s
 
 
+#: A stripe whose readings end above this fraction of its peak has not been read out to its edges.
+EDGE_FRACTION = 0.1
+
+
+def coverage_warnings(stripes: list[Stripe]) -> list[str]:
+    """One line per stripe whose readings stop before the film falls to EDGE_FRACTION of its peak at
+    either end: its width, and so the footprint's, rests on an extrapolation."""
+    out = []
+    for s in stripes:
+        order = np.argsort(s.x_mm, kind="stable")
+        t = s.thickness_mm[order]
+        ends = [name for name, v in (("low", t[0]), ("high", t[-1])) if v > EDGE_FRACTION * s.peak_mm]
+        if ends:
+            out.append(f"stripe {s.name}: the film at the {' and '.join(ends)} x_mm end of the readings is over "
+                       f"{EDGE_FRACTION:.0%} of its peak: read further out to measure the footprint's edge")
+    return out
+
+
 def check_stripes(stripes: list[Stripe], source: str = "stripes") -> None:
     """Raise a one-line ConfigError if the stripes cannot be fitted (too few readings, no film)."""
     if not stripes:

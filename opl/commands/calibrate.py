@@ -95,6 +95,7 @@ def summary_lines(fit, comparison, source: str, gun_file: str | None) -> list[st
         s = sf.stripe
         lines.append(f"  {s.name:<12} {s.speed_mm_s:>10g} {s.standoff_mm:>11g} {s.rotation_deg:>12g} {s.count:>8d} "
                      f"{s.peak_mm:>8.4f} {sf.rmse_mm:>8.4f} {sf.r2:>7.4f}")
+    lines += [f"  warning: {w}" for w in fit.warnings]
     lines.append(f"  gun file: {gun_file}" if gun_file else "  gun file: not written")
     return lines
 
@@ -129,7 +130,7 @@ def run(args) -> int:
         if comparison is not None:
             out["selected_by"] = comparison.criterion
             out["models"] = comparison.as_dict()
-        print(json.dumps(out, sort_keys=False, allow_nan=False, default=_json_default))
+        print(json.dumps(_finite(out), sort_keys=False, allow_nan=False))
     else:
         print("\n".join(summary_lines(fit, comparison, source, written)))
         if args.plot:
@@ -144,7 +145,14 @@ def run(args) -> int:
     return 0
 
 
-def _json_default(v):
+def _finite(v):
+    """JSON-ready: numpy scalars as Python numbers, nan and inf (R^2 of a flat stripe, say) as null."""
+    if isinstance(v, dict):
+        return {k: _finite(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_finite(x) for x in v]
     if hasattr(v, "item"):
-        return v.item()
-    raise TypeError(f"{type(v).__name__} is not JSON serialisable")
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v

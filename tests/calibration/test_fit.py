@@ -160,3 +160,13 @@ def test_bad_fixed_parameters_are_refused():
         fit_stripes(st, "elliptical_beta", fixed={"b2": 0.5})
     with pytest.raises(ConfigError, match="model 'cone' unknown"):
         fit_stripes(st, "cone")
+
+
+def test_stripes_not_read_out_to_their_edges_are_warned_about():
+    st = five_stripes(0)
+    assert fit_stripes(st, "elliptical_beta").warnings == ()
+    cut = [type(s)(s.name, s.x_mm[abs(s.x_mm) < 60], s.thickness_mm[abs(s.x_mm) < 60], s.speed_mm_s, s.standoff_mm,
+                   s.rotation_rad) for s in st]
+    w = fit_stripes(cut, "elliptical_beta").warnings
+    assert [line.split(":")[0] for line in w] == ["stripe slow", "stripe fast", "stripe far_across"]
+    assert "low and high x_mm end" in w[0]
