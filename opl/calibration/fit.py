@@ -2,7 +2,13 @@
 
 Residuals: fitted minus measured film at every reading of every stripe, each stripe's divided by its
 peak reading, so that a thin stripe (a fast stroke, a far standoff) counts as much as a thick one (a
-gauge's error grows with the film). `scipy.optimize.least_squares` (trust-region reflective) fits the
+gauge's error grows with the film).
+
+A gauge that cannot read below 0 turns its noise beside the stripe into a positive floor (about 0.4 sigma
+on average), which a model with long tails would fit as film. Where a stripe's outer readings show it
+(`clipped_noise_mm`: a mix of exact zeros and positive readings), the fitted reading is the expected
+clipped one, E[max(0, T + e)] = T Phi(T / sigma) + sigma phi(T / sigma) with e ~ N(0, sigma^2), instead
+of T itself; elsewhere it is T. `scipy.optimize.least_squares` (trust-region reflective) fits the
 model's parameters within bounds from a start taken from the stripes' moments (`_moments`), and from a
 few exponent starts for the beta models, keeping the best. Standard errors: s^2 (J^T J)^-1 from the
 Jacobian at the optimum, s^2 the weighted residual variance. AIC = N ln(RSS/N) + 2k and
@@ -28,6 +34,7 @@ from typing import Callable
 import numpy as np
 from scipy.optimize import least_squares
 from scipy.special import beta as beta_fn
+from scipy.special import ndtr
 
 from opl.calibration.profile import film_across_stroke, is_across, is_along
 from opl.calibration.stripes import Stripe, check_stripes, coverage_warnings
@@ -42,6 +49,10 @@ CALIBRATION_MODELS = ("elliptical_beta", "beta", "gaussian")
 EXPONENT_RANGE = (1.0, 60.0)
 #: Bounds of the lengths (mm) at the reference standoff.
 LENGTH_RANGE_MM = (0.1, 1e4)
+#: The share of a stripe's readings at each end that `clipped_noise_mm` looks at.
+TAIL_SHARE = 0.1
+#: The share of exact zeros among them that says the gauge clipped noise about no film (about half).
+CLIPPED_ZEROS = (0.2, 0.8)
 #: The nominal aspect b / a (or sigma_y / sigma_x) used to start, and to hold an unseparated length at.
 NOMINAL_ASPECT = 0.4
 
@@ -162,12 +173,16 @@ MODEL_SPECS: dict[str, ModelSpec] = {
 
 @dataclass(frozen=True)
 class StripeFit:
-    """One stripe's fit: fitted_mm (n,) the model's film at its readings; rmse_mm, r2 over its readings;
+    """One stripe's fit: film_mm (n,) the fitted gun's film at its readings, fitted_mm (n,) the reading
+    expected there (`expected_reading`: the film itself unless noise_floor_mm, the clipped gauge noise
+    `clipped_noise_mm` found, is > 0); rmse_mm, r2: of fitted_mm against the readings;
     transfer_efficiency: measured (film volume x speed / flow), transfer_efficiency_fit: the fitted
     footprint's flux / flow (None without a flow)."""
 
     stripe: Stripe
     fitted_mm: np.ndarray
+    film_mm: np.ndarray
+    noise_floor_mm: float
     rmse_mm: float
     r2: float
     transfer_efficiency: float | None
@@ -178,6 +193,7 @@ class StripeFit:
         return {"stripe": s.name, "speed_mm_s": s.speed_mm_s, "standoff_mm": s.standoff_mm,
                 "gun_rotation_deg": s.rotation_deg, "readings": s.count, "peak_mm": s.peak_mm,
                 "flow_mm3_s": s.flow_mm3_s, "rmse_mm": self.rmse_mm, "r2": self.r2,
+                "clipped_noise_mm": self.noise_floor_mm,
                 "transfer_efficiency": self.transfer_efficiency,
                 "transfer_efficiency_fit": self.transfer_efficiency_fit}
 
@@ -282,6 +298,34 @@ def _film(gun: GunModel, stripes: list[Stripe]) -> list[np.ndarray]:
     return [film_across_stroke(gun, s.x_mm, s.speed_mm_s, s.standoff_mm, s.rotation_rad) for s in stripes]
 
 
+def clipped_noise_mm(stripe: Stripe) -> float:
+    """The noise (mm) of a gauge that clips its readings at 0, from the stripe's outermost readings
+    (TAIL_SHARE at each end, at least 3): where they mix exact zeros and positive readings (a CLIPPED_ZEROS
+    share of zeros), they are read as max(0, e) beside the film, e ~ N(0, sigma^2), and
+    sigma = sqrt(2 mean(t^2)); otherwise 0 (no floor to allow for: exact zeros, or film out to the ends)."""
+    t = stripe.thickness_mm[np.argsort(stripe.x_mm, kind="stable")]
+    k = max(3, int(TAIL_SHARE * len(t)))
+    if 2 * k > len(t):
+        return 0.0
+    tails = np.concatenate([t[:k], t[-k:]])
+    zeros = float(np.mean(tails == 0.0))
+    if not CLIPPED_ZEROS[0] <= zeros <= CLIPPED_ZEROS[1]:
+        return 0.0
+    return float(np.sqrt(2.0 * np.mean(tails**2)))
+
+
+def expected_reading(film_mm: np.ndarray, noise_mm: float) -> np.ndarray:
+    """E[max(0, T + e)], e ~ N(0, noise^2): the mean reading of a gauge that clips at 0 (T if noise = 0)."""
+    if noise_mm <= 0:
+        return film_mm
+    z = film_mm / noise_mm
+    return film_mm * ndtr(z) + noise_mm * np.exp(-0.5 * z * z) / math.sqrt(2.0 * math.pi)
+
+
+def _readings(films: list[np.ndarray], noise: list[float]) -> np.ndarray:
+    return np.concatenate([expected_reading(f, e) for f, e in zip(films, noise)])
+
+
 def fit_stripes(stripes: list[Stripe], model: str, standoff_mm: float | None = None,
                 fixed: dict[str, float] | None = None) -> CalibrationFit:
     """Fit `model` (one of CALIBRATION_MODELS) to every stripe at once; parameters at standoff_mm
@@ -314,6 +358,7 @@ def fit_stripes(stripes: list[Stripe], model: str, standoff_mm: float | None = N
     if n <= len(free):
         raise ConfigError(f"{n} readings cannot fit {len(free)} parameters")
     measured = np.concatenate([s.thickness_mm for s in stripes])
+    noise = [clipped_noise_mm(s) for s in stripes]
     weight = np.concatenate([np.full(s.count, 1.0 / s.peak_mm) for s in stripes])
     moments = _moments(stripes, h0)
 
@@ -333,7 +378,7 @@ def fit_stripes(stripes: list[Stripe], model: str, standoff_mm: float | None = N
                 gun = spec.build(values(x), h0)
             except ConfigError:
                 return np.full(n, 1e6)
-            return (np.concatenate(_film(gun, stripes)) - measured) * weight
+            return (_readings(_film(gun, stripes), noise) - measured) * weight
 
         res = least_squares(residuals, x0, bounds=(lo, hi), x_scale=np.abs(x0), method="trf",
                             xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=400 * (len(free) + 1))
@@ -374,15 +419,16 @@ def fit_stripes(stripes: list[Stripe], model: str, standoff_mm: float | None = N
     for p in unsep_params:
         stderr[p] = None
     all_t = measured
-    resid = np.concatenate(films) - all_t
+    resid = _readings(films, noise) - all_t
     ss_tot = float(np.sum((all_t - all_t.mean()) ** 2))
     flux = gun_all.flux_mm3_s()
     stripe_fits = []
-    for s, f in zip(stripes, films):
-        r = f - s.thickness_mm
+    for s, f, e in zip(stripes, films, noise):
+        fitted = expected_reading(f, e)
+        r = fitted - s.thickness_mm
         tot = float(np.sum((s.thickness_mm - s.thickness_mm.mean()) ** 2))
         stripe_fits.append(StripeFit(
-            stripe=s, fitted_mm=f, rmse_mm=float(np.sqrt(np.mean(r**2))),
+            stripe=s, fitted_mm=fitted, film_mm=f, noise_floor_mm=e, rmse_mm=float(np.sqrt(np.mean(r**2))),
             r2=float(1 - np.sum(r**2) / tot) if tot > 1e-18 * s.count * s.peak_mm**2 else float("nan"),
             transfer_efficiency=s.transfer_efficiency(),
             transfer_efficiency_fit=None if s.flow_mm3_s is None else flux / s.flow_mm3_s))

@@ -71,7 +71,7 @@ def test_film_scales_as_one_over_speed_in_the_data_and_the_fit(fits):
         assert s.rmse_mm < 0.035 * s.stripe.peak_mm and s.r2 > 0.99
     area = lambda s: np.trapezoid(s.stripe.thickness_mm, s.stripe.x_mm)  # noqa: E731
     assert area(fast) / area(slow) == pytest.approx(0.5, rel=0.02)
-    np.testing.assert_allclose(fast.fitted_mm * 2, slow.fitted_mm, rtol=1e-12)
+    np.testing.assert_allclose(fast.film_mm * 2, slow.film_mm, rtol=1e-12)
 
 
 def test_one_rotation_reports_what_it_cannot_separate():
@@ -170,3 +170,34 @@ def test_stripes_not_read_out_to_their_edges_are_warned_about():
     w = fit_stripes(cut, "elliptical_beta").warnings
     assert [line.split(":")[0] for line in w] == ["stripe slow", "stripe fast", "stripe far_across"]
     assert "low and high x_mm end" in w[0]
+
+
+def test_expected_clipped_reading_matches_monte_carlo():
+    from opl.calibration.fit import expected_reading
+
+    rng = np.random.default_rng(7)
+    film = np.array([0.0, 0.01, 0.03, 0.2])
+    draws = np.clip(film[:, None] + rng.normal(0.0, 0.02, (4, 400_000)), 0.0, None).mean(axis=1)
+    np.testing.assert_allclose(expected_reading(film, 0.02), draws, atol=1e-4)
+    np.testing.assert_array_equal(expected_reading(film, 0.0), film)
+
+
+def test_clipped_noise_is_found_only_where_the_gauge_clipped():
+    from opl.calibration.fit import clipped_noise_mm
+
+    clean = stripe(TRUE_GUN, "clean", 200.0, 200.0, 0.0)
+    assert clipped_noise_mm(clean) == 0.0  # exact zeros beside the film: nothing to allow for
+    noisy = stripe(TRUE_GUN, "noisy", 200.0, 200.0, 0.0, rng=np.random.default_rng(3))
+    sigma = 0.03 * clean.peak_mm
+    assert clipped_noise_mm(noisy) == pytest.approx(sigma, rel=0.3)
+    inner = type(noisy)("inner", noisy.x_mm[abs(noisy.x_mm) < 100], noisy.thickness_mm[abs(noisy.x_mm) < 100],
+                        200.0, 200.0, 0.0)
+    assert clipped_noise_mm(inner) == 0.0  # film out to the ends: no zeros there
+
+
+def test_auto_finds_a_gaussian_truth_despite_the_clipped_floor():
+    """Clipped noise beside the stripes is a positive floor that the double beta's long tails could fit;
+    fitted as the expected clipped reading, the true model wins."""
+    g = GaussianGun(qu_mm_s=1.5, sigma_x_mm=50.0, sigma_y_mm=20.0, standoff_mm=200.0)
+    c = compare_models(five_stripes(4, gun=g))
+    assert c.chosen.model == "gaussian"
