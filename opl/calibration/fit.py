@@ -345,14 +345,14 @@ def fit_stripes(stripes: list[Stripe], model: str, standoff_mm: float | None = N
     h0 = reference_standoff(stripes) if standoff_mm is None else float(standoff_mm)
     rotations = rotation_classes(stripes)
     group = {"across": spec.across_only, "along": spec.along_only}.get(rotations)
-    held: dict[str, float] = {}  # not separated: held at the start's value, which leaves every film alone
+    held: tuple[str, ...] = ()  # not separated: held at each start's value, which leaves every film alone
     unsep_params: tuple[str, ...] = ()
     if group is not None:
         loose = [p for p in group.params if p not in fixed]
         if len(loose) > 1:
             unsep_params = tuple(loose)
             keep = "qu_mm_s" if "qu_mm_s" in loose else loose[0]
-            held = {p: None for p in loose if p != keep}  # values from the start, below
+            held = tuple(p for p in loose if p != keep)
     free = [p for p in spec.params if p not in fixed and p not in held]
     n = sum(s.count for s in stripes)
     if n <= len(free):
