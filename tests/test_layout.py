@@ -14,6 +14,7 @@ LAYERS = (
     ("opl", "opl.errors", "opl.trace", "opl.toolpath"),
     ("opl.workers",),
     ("opl.gun", "opl.scene"),
+    ("opl.calibration",),
     ("opl.geometry",),
     ("opl.robot",),
     ("opl.io",),
