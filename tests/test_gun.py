@@ -11,7 +11,6 @@ from opl.gun.models import GUN_PRESETS, BetaGun, EllipticalBetaGun, GaussianGun,
 
 GUNS = [GUN_PRESETS["gasparetto2010"], GUN_PRESETS["paper_corner"],
         EllipticalBetaGun(qu_mm_s=1.0, a_mm=80.0, b_mm=60.0, b1=1.0, b2=1.5, standoff_mm=150.0),
-        BetaGun(qu_mm_s=1.3, radius_mm=90.0, beta=2.2, standoff_mm=200.0, name="beta"),
         GaussianGun(qu_mm_s=0.8, sigma_x_mm=45.0, sigma_y_mm=20.0, standoff_mm=200.0, name="gauss")]
 
 
@@ -73,7 +72,14 @@ def test_invalid_parabolic_and_unknown_preset():
 
 
 def test_beta_flux_is_pi_qu_r2_over_beta_and_transfer_efficiency_charges_the_spray():
+    """The round beta: its rate is qu (1 - r^2/R^2)^(beta - 1) (it computes it as the double beta with
+    a = b, b1 = b2, whose quadrature tests above cover), its flux pi qu R^2 / beta."""
     g = BetaGun(qu_mm_s=1.3, radius_mm=90.0, beta=2.2, standoff_mm=200.0, transfer_efficiency=0.5)
+    rng = np.random.default_rng(2)
+    x, y = rng.uniform(-100, 100, (2, 400))
+    r2 = x**2 + y**2
+    want = np.where(r2 < 90.0**2, 1.3 * np.clip(1 - r2 / 90.0**2, 0, None) ** 1.2, 0.0)
+    np.testing.assert_allclose(g.rate_plane(x, y), want, rtol=1e-12, atol=0)
     assert g.flux_mm3_s() == pytest.approx(math.pi * 1.3 * 90.0**2 / 2.2, rel=1e-12)
     assert g.sprayed_mm3_s() == pytest.approx(2 * g.flux_mm3_s(), rel=1e-12)
     for bad in (0.0, 1.5, float("nan")):
