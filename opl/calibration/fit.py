@@ -49,6 +49,9 @@ CALIBRATION_MODELS = ("elliptical_beta", "beta", "gaussian")
 EXPONENT_RANGE = (1.0, 60.0)
 #: Bounds of the lengths (mm) at the reference standoff.
 LENGTH_RANGE_MM = (0.1, 1e4)
+#: BIC differences below this do not tell two models apart (Kass and Raftery's "not worth more than a
+#: bare mention").
+BIC_TIE = 2.0
 #: The share of a stripe's readings at each end that `clipped_noise_mm` looks at.
 TAIL_SHARE = 0.1
 #: The share of exact zeros among them that says the gauge clipped noise about no film (about half).
@@ -443,7 +446,15 @@ def fit_stripes(stripes: list[Stripe], model: str, standoff_mm: float | None = N
         aic=n * math.log(rss_w / n) + 2 * k if rss_w > 0 else -math.inf,
         bic=n * math.log(rss_w / n) + k * math.log(n) if rss_w > 0 else -math.inf,
         k=k, readings=n, stripes=tuple(stripe_fits), transfer_efficiency=te, gun=gun, rotations=rotations,
-        warnings=tuple(coverage_warnings(stripes)))
+        warnings=tuple(coverage_warnings(stripes) + _assumption_warnings(spec, rotations)))
+
+
+def _assumption_warnings(spec: ModelSpec, rotations: str) -> list[str]:
+    """What a model assumes that stripes at one rotation cannot check."""
+    if spec.across_only is None and rotations in ("across", "along"):
+        return [f"the {spec.kind} model assumes a round footprint; stripes at one rotation ({rotations} the "
+                f"stroke) cannot check that: add a stripe at the other rotation"]
+    return []
 
 
 def transfer_efficiency(stripes: list[Stripe]) -> float | None:
@@ -461,8 +472,11 @@ def transfer_efficiency(stripes: list[Stripe]) -> float | None:
 
 @dataclass(frozen=True)
 class ModelComparison:
-    """Every candidate's fit and the chosen one (the lowest BIC among the fits that separate all their
-    parameters, else among all)."""
+    """Every candidate's fit and the chosen one: the lowest BIC, except that among fits within
+    BIC_TIE of it the first in CALIBRATION_MODELS (the most general) wins. Such a tie means the stripes
+    cannot tell the models apart (stripes at one rotation fit the round beta exactly as well as the
+    double beta): the general model then says what it cannot separate, where the narrower one would
+    pass its assumption off as a measurement."""
 
     fits: tuple[CalibrationFit, ...]
     chosen: CalibrationFit
@@ -485,5 +499,6 @@ def compare_models(stripes: list[Stripe], models=CALIBRATION_MODELS, standoff_mm
             raise ConfigError(f"fixed parameter {key} belongs to none of the models {', '.join(models)}")
     fits = tuple(fit_stripes(stripes, m, standoff_mm,
                              {k: v for k, v in fixed.items() if k in MODEL_SPECS[m].params}) for m in models)
-    pool = [f for f in fits if f.identified] or list(fits)
-    return ModelComparison(fits=fits, chosen=min(pool, key=lambda f: f.bic))
+    best = min(f.bic for f in fits)
+    chosen = next(f for f in fits if f.bic <= best + BIC_TIE)
+    return ModelComparison(fits=fits, chosen=chosen)

@@ -71,7 +71,7 @@ def summary_lines(fit, comparison, source: str, gun_file: str | None) -> list[st
     lines = [f"opl calibrate {source}: {fit.model} at standoff {fit.standoff_mm:g} mm, {len(fit.stripes)} stripes, "
              f"{fit.readings} readings"]
     if comparison is not None:
-        lines.append("  models (BIC decides; lower is better):")
+        lines.append("  models (the lowest BIC decides; within 2 of it, the most general):")
         for row in comparison.as_dict():
             mark = "*" if row["model"] == fit.model else " "
             lines.append(f"   {mark} {row['model']:<16} k {row['fitted_parameters']}  rmse {row['rmse_mm']:.4g} mm  "
@@ -101,7 +101,7 @@ def summary_lines(fit, comparison, source: str, gun_file: str | None) -> list[st
 
 
 def run(args) -> int:
-    from opl.calibration.fit import compare_models, fit_stripes
+    from opl.calibration.fit import BIC_TIE, compare_models, fit_stripes
     from opl.calibration.gun_file import gun_file_text
     from opl.io.atomic import atomic_open
     from opl.io.stripes_csv import read_stripes_csv
@@ -138,9 +138,12 @@ def run(args) -> int:
     if not fit.identified:
         u = fit.unseparated[0]
         keep = [p for p in u["params"] if p != "qu_mm_s"]
+        tied = ([f.model for f in comparison.fits if f.identified and f.bic <= fit.bic + BIC_TIE]
+                if comparison is not None else [])
+        also = f" (or, if the footprint is round, --model {tied[0]}, which fits as well)" if tied else ""
         sys.stderr.write(f"opl: {args.out} not written: stripes at one rotation ({fit.rotations}) do not separate "
                          f"{', '.join(u['params'])}; add a stripe at the other rotation, or fix "
-                         f"{' and '.join(keep)} with --fix\n")
+                         f"{' and '.join(keep)} with --fix{also}\n")
         return 2
     return 0
 

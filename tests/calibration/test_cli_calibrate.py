@@ -74,6 +74,8 @@ def test_one_rotation_says_what_it_cannot_separate_and_writes_no_gun(tmp_path, c
     assert data["not_separated"][0]["combination"] == "qu_mm_s * b_mm * B(1/2, b2)"
     assert data["gun_file"] is None and not (tmp_path / "g.toml").exists()
     assert err.count("\n") == 1 and "do not separate qu_mm_s, b_mm, b2" in err and "--fix" in err
+    code, _, err = run_cli(capsys, "calibrate", path, "--out", tmp_path / "g.toml")  # auto: the same, and beta named
+    assert code == 2 and err.count("\n") == 1 and "--model beta, which fits as well" in err
     code, out, err = run_cli(capsys, "calibrate", path, "--model", "elliptical_beta", "--out", tmp_path / "g.toml",
                              "--fix", "b_mm=46.57", "--fix", "b2=4.72")
     assert code == 0 and "(fixed)" in out and (tmp_path / "g.toml").exists()

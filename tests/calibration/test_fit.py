@@ -201,3 +201,17 @@ def test_auto_finds_a_gaussian_truth_despite_the_clipped_floor():
     g = GaussianGun(qu_mm_s=1.5, sigma_x_mm=50.0, sigma_y_mm=20.0, standoff_mm=200.0)
     c = compare_models(five_stripes(4, gun=g))
     assert c.chosen.model == "gaussian"
+
+
+def test_auto_does_not_pass_a_round_footprint_off_as_measured():
+    """At one rotation the round beta fits exactly as well as the double beta (its across profile is one
+    of the double beta's), so its roundness is an assumption the stripes cannot check: auto keeps the
+    general model, which says what it cannot separate, and an explicit beta fit says what it assumes."""
+    across = [s for s in five_stripes(0) if s.rotation_rad == 0.0]
+    c = compare_models(across)
+    rows = {r["model"]: r for r in c.as_dict()}
+    assert abs(rows["beta"]["delta_bic"] - rows["elliptical_beta"]["delta_bic"]) < 2
+    assert c.chosen.model == "elliptical_beta" and not c.chosen.identified
+    beta = next(f for f in c.fits if f.model == "beta")
+    assert beta.identified and any("assumes a round footprint" in w for w in beta.warnings)
+    assert not any("round" in w for w in fit_stripes(five_stripes(0), "beta").warnings)  # both rotations
