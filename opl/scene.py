@@ -129,7 +129,9 @@ class PlanningSpec:
     surface_spacing: space the raster lines w apart along the surface across the strokes (true) or
     along the projection plane (false, the paper's way). edge_strokes: spray the sharp external edges
     between painted faces (dihedral at most edge_dihedral_max_rad, at least edge_min_length_mm long) with
-    opl.studies.edge_strokes' variable-tilt strokes (opl.planning.edges).
+    opl.studies.edge_strokes' variable-tilt strokes (opl.planning.edges). speed_fit: fit each stroke's
+    speed to the film target; speed_profiles: then let the speed vary along each stroke
+    (opl.planning.speed_fit).
     """
 
     segmentation: str = "planar"
@@ -161,6 +163,7 @@ class PlanningSpec:
     accel_mm_s2: float = 2000.0
     surface_spacing: bool = True
     speed_fit: bool = True
+    speed_profiles: bool = True
     preferred_stroke_axis: tuple[float, float, float] | None = None
     min_nozzle_z_mm: float = -math.inf
     reach_tilt: bool = True
@@ -520,6 +523,7 @@ def _parse_planning(t: _Table) -> PlanningSpec:
         accel_mm_s2=t.finite("accel_mm_s2", d.accel_mm_s2, lo=0.0, lo_open=True),
         surface_spacing=t.boolean("surface_spacing", d.surface_spacing),
         speed_fit=t.boolean("speed_fit", d.speed_fit),
+        speed_profiles=t.boolean("speed_profiles", d.speed_profiles),
         preferred_stroke_axis=t.vector("preferred_stroke_axis", None),
         min_nozzle_z_mm=t.finite("min_nozzle_z_mm", d.min_nozzle_z_mm),
         reach_tilt=t.boolean("reach_tilt", d.reach_tilt),

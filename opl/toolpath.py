@@ -22,6 +22,8 @@ class Segment:
     orientations (columns x, y, z as in the module docstring). speed_mm_s: the commanded tool speed for a
     spray stroke (nan where the robot picks the speed). gun_on: paint flows along this segment.
     patch: patch id (-1 for moves between patches). stroke: stroke index within its patch (-1 if not a stroke).
+    profile_mm_s: (n,) the commanded tool speed at each point of a stroke whose speed varies along it (its
+    reciprocal linear between points; speed_mm_s is then its largest value), else None.
     """
 
     kind: str
@@ -31,6 +33,7 @@ class Segment:
     gun_on: bool
     patch: int = -1
     stroke: int = -1
+    profile_mm_s: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         p = np.asarray(self.positions_mm, dtype=float)
@@ -41,6 +44,18 @@ class Segment:
             raise ValueError(f"segment shapes {p.shape}, {r.shape}: want (n, 3) and (n, 3, 3)")
         object.__setattr__(self, "positions_mm", p)
         object.__setattr__(self, "rotations", r)
+        if self.profile_mm_s is not None:
+            v = np.asarray(self.profile_mm_s, dtype=float)
+            if v.shape != (len(p),) or not (np.isfinite(v).all() and (v > 0).all()):
+                raise ValueError(f"segment speed profile {v.shape}: want (n,) finite speeds > 0")
+            object.__setattr__(self, "profile_mm_s", v)
+
+    @property
+    def speeds_mm_s(self) -> np.ndarray:
+        """(n,) the commanded tool speed at each point (the profile, or speed_mm_s throughout)."""
+        if self.profile_mm_s is not None:
+            return self.profile_mm_s
+        return np.full(len(self.positions_mm), float(self.speed_mm_s))
 
     @property
     def length_mm(self) -> float:

@@ -7,7 +7,7 @@ Writes, each atomically, into DIR (default out/<scene name>/):
   off strokes), point (index within the segment), x_mm, y_mm, z_mm (nozzle position, world frame),
   qx, qy, qz, qw (gun orientation, w >= 0; the rotation's columns are the footprint's long axis, the
   travel direction and the spray direction), spray_x, spray_y, spray_z (unit spray direction),
-  speed_mm_s (commanded tool speed on strokes, nan elsewhere), gun_on (0/1). Floats are written in
+  speed_mm_s (commanded tool speed at the point on strokes, nan elsewhere), gun_on (0/1). Floats are written in
   Python's shortest round-trip form (`read_toolpath_csv` gives back the same numbers).
 - plan.json: the plan's figures: patches, every candidate raster with its dc, ps, lm, G and time, the
   chosen one, spacing, sequence, lengths, stage times.
@@ -58,8 +58,9 @@ def toolpath_rows(toolpath) -> list[list]:
         quat = np.where(quat[:, 3:4] < 0, -quat, quat)
         for k in range(len(seg.positions_mm)):
             p, q, z = seg.positions_mm[k], quat[k], seg.rotations[k, :, 2]
+            v = seg.speed_mm_s if seg.profile_mm_s is None else seg.profile_mm_s[k]
             rows.append([i, seg.kind, seg.patch, seg.stroke, k, *map(_f, p), *map(_f, q), *map(_f, z),
-                         _f(seg.speed_mm_s), int(seg.gun_on)])
+                         _f(v), int(seg.gun_on)])
     return rows
 
 
@@ -109,7 +110,13 @@ def read_toolpath_csv(path):
         if not np.allclose(np.linalg.norm(quat, axis=1), 1.0, atol=1e-6):
             raise ConfigError(f"{path.name}: segment {seg} (from line {ln}): quaternion qx..qw is not unit length")
         rot = Rotation.from_quat(quat).as_matrix()
-        segments.append(Segment(kind, pos, rot, g[0][3][10], bool(on), patch, stroke))
+        speeds = np.array([x[3][10] for x in g])
+        varies = kind == "stroke" and np.isfinite(speeds).all() and np.ptp(speeds) > 0
+        try:
+            segments.append(Segment(kind, pos, rot, float(speeds.max()) if varies else speeds[0], bool(on), patch,
+                                    stroke, speeds if varies else None))
+        except ValueError as exc:
+            raise ConfigError(f"{path.name}: segment {seg} (from line {ln}): {exc}") from None
     return ToolPath(tuple(segments))
 
 
@@ -231,7 +238,8 @@ def run(args) -> int:
     fit = result.speed_fit
     if fit is not None:
         v = list(fit.speeds_mm_s.values())
-        print(f"  speeds     fitted {min(v):.0f}..{max(v):.0f} mm/s, {len(fit.dropped)} stroke(s) dropped; predicted film "
+        print(f"  speeds     fitted {min(v):.0f}..{max(v):.0f} mm/s, {fit.profiled} varying along the stroke, "
+              f"{len(fit.dropped)} stroke(s) dropped; predicted film "
               f"within tolerance {fit.before['within_tolerance_area_fraction']:.1%} -> "
               f"{fit.after['within_tolerance_area_fraction']:.1%} of the area (no robot, occlusion included)")
     leans = [f for f in result.reach_fixes if f.lean_rad is not None]

@@ -132,7 +132,8 @@ def build_toolpath(rasters: dict[int, PatchRaster], sequence: Sequence, home_mm,
             lift1 = prev.end_mm - approach_mm * r1[:, 2]
             segs.append(_move("transition", route([prev.end_mm, lift1, lift0, first.start_mm]), r1, r0))
         for i, s in enumerate(strokes):
-            segs.append(Segment("stroke", s.positions_mm, s.rotations, s.speed_mm_s, True, int(pid), i))
+            segs.append(Segment("stroke", s.positions_mm, s.rotations, s.speed_mm_s, True, int(pid), i,
+                                s.profile_mm_s))
             if i < len(conns):
                 segs.append(_move("turn", list(conns[i]), s.rotations[-1], strokes[i + 1].rotations[0], int(pid)))
         prev = strokes[-1]

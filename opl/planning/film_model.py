@@ -82,6 +82,45 @@ def stroke_influence(gun: GunModel, strokes: list[Stroke], points_mm: np.ndarray
     return out
 
 
+def hat_weights(arc_mm: np.ndarray, nodes_mm: np.ndarray) -> np.ndarray:
+    """(c, K) the piecewise-linear interpolation weights of the nodes (K,) at the arc positions (c,): 1 at a
+    node, falling linearly to 0 at its neighbours; every row sums to 1 between the first and last node."""
+    a = np.clip(np.asarray(arc_mm, dtype=float), nodes_mm[0], nodes_mm[-1])
+    k = np.clip(np.searchsorted(nodes_mm, a, side="right") - 1, 0, len(nodes_mm) - 2)
+    frac = (a - nodes_mm[k]) / np.maximum(nodes_mm[k + 1] - nodes_mm[k], 1e-12)
+    w = np.zeros((len(a), len(nodes_mm)))
+    w[np.arange(len(a)), k] = 1.0 - frac
+    w[np.arange(len(a)), k + 1] += frac
+    return w
+
+
+def profile_influence(gun: GunModel, stroke: Stroke, nodes_mm: np.ndarray, points_mm: np.ndarray,
+                      normals: np.ndarray, mesh=None, step_mm: float = 4.0, occlusion_step_mm: float = 24.0
+                      ) -> np.ndarray:
+    """(m, K) the film the stroke lays at m surface points with 1 / speed = 1 s/mm at node k (K nodes at arc
+    positions nodes_mm along it, first at 0 and last at its length) and 0 at the others, 1 / speed linear
+    in between: the film of a speed profile is this times its 1 / speed at the nodes. The columns add up
+    to `stroke_influence`'s one (the same resampling, law and occlusion)."""
+    pts = np.asarray(points_mm, dtype=float)
+    nrm = np.asarray(normals, dtype=float)
+    nodes = np.asarray(nodes_mm, dtype=float)
+    out = np.zeros((len(pts), len(nodes)))
+    pos, rot, ds = _resample(stroke, step_mm)
+    near = _in_cone(gun, pos, rot, pts, step_mm)
+    if len(near) == 0:
+        return out
+    w = hat_weights((np.arange(len(pos)) + 0.5) * ds, nodes)
+    every = max(1, int(round(occlusion_step_mm / step_mm)))
+    film = np.zeros((len(near), len(nodes)))
+    for a in range(0, len(pos), 64):
+        rate = deposition_rate(gun, pos[a:a + 64], rot[a:a + 64], pts[near], nrm[near])  # (c, n)
+        if mesh is not None:
+            rate *= _visible(mesh, pos[a:a + 64], pts[near], nrm[near], rate > 0, every)
+        film += rate.T @ w[a:a + 64] * ds
+    out[near] = film
+    return out
+
+
 def _in_cone(gun: GunModel, pos: np.ndarray, rot: np.ndarray, pts: np.ndarray, step_mm: float) -> np.ndarray:
     """Indices of the points that may lie in the spray cone of some pose of a stroke (a superset: the cone
     of every ~50 mm of the stroke, widened by the motion between those poses and 10 %). The cone has no

@@ -294,7 +294,8 @@ def plan(scene: Scene, part: Part | None = None, *, transition_cost=None, helper
                                                                 here=reach)
     if reach is not None:
         with _stage("reach", timings):
-            kept, reach_fixes = reachable_rasters(rasters, reach, part, tree, scene, helper, shared_reach)
+            kept, reach_fixes = reachable_rasters(rasters, reach, part, tree, scene, helper, shared_reach,
+                                                  (shared_part, shared_tree))
             gone = {r.patch.index for r in rasters} - {r.patch.index for r in kept}
             skipped += [(i, _out_of_reach(i, reach_fixes)) for i in sorted(gone)]
             rasters = kept

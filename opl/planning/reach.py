@@ -101,55 +101,72 @@ def _reaches(stroke: Stroke, reach: StrokeReach) -> str:
     return reach.check(stroke)
 
 
+def _fixed(item: tuple[Stroke, str], reach: StrokeReach, part: Part, tree, scene: Scene):
+    """The first variant of a stroke the reach test failed (item: the stroke and why it failed) that the robot reaches clear of the part:
+    (stroke, tilt_rad, pitch_rad, lean_rad), or (None, None, None, None). A stroke in contact leans within the
+    tilt cone first (`cone_leans`); then the reach tilts about the travel axis and the pitches along it,
+    with their own bounds (those the cone covered already are not tried again)."""
+    stroke, why = item
+    p = scene.planning
+
+    def ok(cand: Stroke) -> bool:
+        return stroke_clear(part, tree, cand, scene.standoff_mm, p.min_nozzle_z_mm) and reach(cand)
+
+    if why == "contact":
+        for angle, azimuth in cone_leans(p.max_gun_tilt_rad):
+            cand = leaned(stroke, angle, azimuth, scene.standoff_mm)
+            if ok(cand):
+                return cand, 0.0, None, (angle, azimuth)
+    beyond = [a for a in TILTS_RAD[1:] if why != "contact" or abs(a) > p.max_gun_tilt_rad + 1e-9]
+    for tilt in beyond:
+        cand = tilted(stroke, tilt, scene.standoff_mm)
+        if ok(cand):
+            return cand, tilt, None, None
+    for angle in beyond:  # along the travel: the wrist and gun move along the stroke
+        cand = pitched(stroke, angle, scene.standoff_mm)
+        if ok(cand):
+            return cand, 0.0, angle, None
+    return None, None, None, None
+
+
 def reachable_rasters(rasters: tuple[PatchRaster, ...], reach, part: Part, tree, scene: Scene,
-                      helper: Helper | None = None, shared_reach=None
+                      helper: Helper | None = None, shared_reach=None, refs: tuple = ()
                       ) -> tuple[tuple[PatchRaster, ...], tuple[ReachFix, ...]]:
-    """The chosen rasters with every stroke the robot cannot reach tilted about its travel axis (least
-    tilt first, TILTS_RAD) until it is reachable and still clear of the part; the connections between
-    strokes follow. A stroke no tilt or pitch makes reachable is marked (Stroke.reachable False), so that
-    the speed fit lets its neighbours paint what they can of its strip instead of counting on film it
-    will never lay, and kept for the robot stages to report; one the arm reaches only through the part
-    is left out (ReachFix.dropped), and a raster left without strokes is left out too. The strokes as planned are tested first, shared with the helper
-    (shared_reach: its `reach`)."""
+    """The chosen rasters with every stroke the robot cannot reach changed until it is (`_fixed`: leaned
+    within the tilt cone where the arm would touch the part, tilted about its travel axis, least tilt first,
+    TILTS_RAD, or pitched along it) and still clear of the part; the connections between strokes follow.
+    A stroke nothing makes reachable is marked (Stroke.reachable False), so that the speed fit lets its
+    neighbours paint what they can of its strip instead of counting on film it will never lay, and kept
+    for the robot stages to report; one the arm reaches only through the part is left out
+    (ReachFix.dropped), and a raster left without strokes is left out too. The strokes as planned are
+    tested first, then the variants of those that fail, both shared with the helper (shared_reach: its
+    `reach`; refs: its (part, tree))."""
     p = scene.planning
     if helper is None or shared_reach is None:
-        helper, shared_reach = Helper(), reach
+        helper, shared_reach, refs = Helper(), reach, ()
+    refs = refs or (part, tree)
     flat = [s for r in rasters for s in r.best.strokes]
-    reached = iter(helper.map(_reaches, flat, shared_reach))
-    out, fixes = [], []
+    whys = helper.map(_reaches, flat, shared_reach)
+    failing = [k for k, why in enumerate(whys) if why]
+    found = dict(zip(failing, helper.map(_fixed, [(flat[k], whys[k]) for k in failing], shared_reach, *refs, scene)))
+    out, fixes, k = [], [], 0
     for r in rasters:
         strokes = list(r.best.strokes)
         changed = False
         drop = []
         for i, s in enumerate(strokes):
-            why = next(reached)
+            why = whys[k]
+            k += 1
             if not why:
                 continue
-            fix = pitch = lean = None
-            if why == "contact":  # first a lean within the tilt cone, in any direction, least first
-                for angle, azimuth in cone_leans(p.max_gun_tilt_rad):
-                    cand = leaned(s, angle, azimuth, scene.standoff_mm)
-                    if stroke_clear(part, tree, cand, scene.standoff_mm, p.min_nozzle_z_mm) and reach(cand):
-                        strokes[i], fix, lean, changed = cand, 0.0, (angle, azimuth), True
-                        break
-            beyond = [a for a in TILTS_RAD[1:] if why != "contact" or abs(a) > p.max_gun_tilt_rad + 1e-9]
-            if fix is None:  # then the reach tilts, with their own bounds (those the cone covered are done)
-                for tilt in beyond:
-                    cand = tilted(s, tilt, scene.standoff_mm)
-                    if stroke_clear(part, tree, cand, scene.standoff_mm, p.min_nozzle_z_mm) and reach(cand):
-                        strokes[i], fix, changed = cand, tilt, True
-                        break
-            if fix is None:  # then along the travel (the wrist and gun move along the stroke)
-                for angle in beyond:
-                    cand = pitched(s, angle, scene.standoff_mm)
-                    if stroke_clear(part, tree, cand, scene.standoff_mm, p.min_nozzle_z_mm) and reach(cand):
-                        strokes[i], fix, pitch, changed = cand, 0.0, angle, True
-                        break
-            if fix is None and why == "contact":
+            cand, fix, pitch, lean = found[k - 1]
+            if cand is not None:
+                strokes[i], changed = cand, True
+            elif why == "contact":
                 drop.append(i)
-            elif fix is None:
+            else:
                 strokes[i], changed = replace(s, reachable=False), True
-            dropped = fix is None and why == "contact"
+            dropped = cand is None and why == "contact"
             fixes.append(ReachFix(r.patch.index, i, fix, pitch, dropped=dropped, reason=why, lean_rad=lean,
                                   aims_mm=s.surface_mm if dropped else None))
         if drop:

@@ -96,7 +96,9 @@ class Stroke:
     the raster line it lies on (0 = the first line across); kind: "raster", or "corner" for a stroke along a
     concave corner (`corner_stroke`). reachable: False where the planner's reach test found no tilt that
     the robot reaches (opl.planning.reach): it stays in the tool path for the robot stages to report, and
-    the speed fit counts on none of its film."""
+    the speed fit counts on none of its film. profile_mm_s: (n,) the commanded tool speed at each sample
+    where it varies along the stroke (opl.planning.speed_fit's speed profiles; its reciprocal is linear
+    between samples), else None: speed_mm_s all along. With a profile, speed_mm_s is its largest value."""
 
     positions_mm: np.ndarray
     rotations: np.ndarray
@@ -106,10 +108,33 @@ class Stroke:
     line: int
     kind: str = "raster"
     reachable: bool = True
+    profile_mm_s: np.ndarray | None = None
 
     @property
     def length_mm(self) -> float:
         return float(np.linalg.norm(np.diff(self.positions_mm, axis=0), axis=1).sum())
+
+    @property
+    def arc_mm(self) -> np.ndarray:
+        """(n,) arc length at each sample from the first (mm)."""
+        return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.positions_mm, axis=0), axis=1))])
+
+    @property
+    def speeds_mm_s(self) -> np.ndarray:
+        """(n,) the commanded tool speed at each sample (the profile, or speed_mm_s throughout)."""
+        if self.profile_mm_s is not None:
+            return self.profile_mm_s
+        return np.full(len(self.positions_mm), float(self.speed_mm_s))
+
+    @property
+    def duration_s(self) -> float:
+        """The time the stroke takes at its commanded speeds (1 / speed linear between samples)."""
+        u = 1.0 / self.speeds_mm_s
+        return float((0.5 * (u[1:] + u[:-1]) * np.diff(self.arc_mm)).sum())
+
+    def with_speed(self, speed_mm_s: float) -> "Stroke":
+        """The stroke at one speed all along (any profile dropped)."""
+        return replace(self, speed_mm_s=float(speed_mm_s), profile_mm_s=None)
 
     @property
     def start_mm(self) -> np.ndarray:
@@ -131,7 +156,8 @@ class Stroke:
         r[:, :, 0] *= -1.0
         r[:, :, 1] *= -1.0
         return replace(self, positions_mm=self.positions_mm[::-1].copy(), rotations=r,
-                       surface_mm=self.surface_mm[::-1].copy())
+                       surface_mm=self.surface_mm[::-1].copy(),
+                       profile_mm_s=None if self.profile_mm_s is None else self.profile_mm_s[::-1].copy())
 
 
 @dataclass(frozen=True)

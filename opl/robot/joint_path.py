@@ -78,6 +78,14 @@ class SegmentJoints:
     wrist_angle_rad: float
     flipped: bool = False
     clear: bool | None = None  # the solve's `self_clear` verdict on q (None: not asked)
+    profile_mm_s: np.ndarray | None = None  # (m,) a stroke's commanded speed at each sample, where it varies
+
+    @property
+    def speeds_mm_s(self) -> np.ndarray:
+        """(m,) the commanded tool speed at each sample (the stroke's profile, or speed_mm_s throughout)."""
+        if self.profile_mm_s is not None:
+            return self.profile_mm_s
+        return np.full(len(self.positions_mm), float(self.speed_mm_s))
 
     @property
     def arc_mm(self) -> np.ndarray:
@@ -276,13 +284,22 @@ def _unreachable(robot: RobotModel, prep: _Prepared, fits: list[_BranchFit]) -> 
     return UnreachableSegment(prep.index, seg.kind, seg.patch, seg.stroke, bad, reason, ok, reasons)
 
 
+def _dense_profile(seg: Segment, source: np.ndarray) -> np.ndarray | None:
+    """A stroke's speed profile at its dense samples (source: i + fraction along the original samples):
+    1 / speed is linear between the original samples, as the positions are."""
+    if seg.profile_mm_s is None:
+        return None
+    u = 1.0 / np.asarray(seg.profile_mm_s, dtype=float)
+    return 1.0 / np.interp(source, np.arange(len(u), dtype=float), u)
+
+
 def _to_joints(prep: _Prepared, fit: _BranchFit, flipped: bool) -> SegmentJoints:
     seg = prep.segment
-    return SegmentJoints(flipped=flipped, 
+    return SegmentJoints(flipped=flipped,
         segment_index=prep.index, kind=seg.kind, patch=seg.patch, stroke=seg.stroke, gun_on=seg.gun_on,
         speed_mm_s=float(seg.speed_mm_s), positions_mm=prep.positions, rotations=prep.rotations,
         source_index=prep.source, q=fit.q, branch=fit.branch, limit_margin_rad=fit.margin_rad,
-        wrist_angle_rad=fit.wrist_rad,
+        wrist_angle_rad=fit.wrist_rad, profile_mm_s=_dense_profile(seg, prep.source),
     )
 
 

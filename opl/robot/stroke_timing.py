@@ -1,7 +1,9 @@
-"""Timing of one spray stroke with toppra, at its constant tool speed (Segment.speed_mm_s).
+"""Timing of one spray stroke with toppra, at its commanded tool speed (Segment.speed_mm_s, or its speed
+profile along the stroke).
 
 Toppra parametrises the stroke's joint path with the tool speed as a first-order upper bound
-(x = s_dot^2 <= 1 with the path parameter s = arc length / speed) plus the joint velocity and
+(x = s_dot^2 <= 1 with the path parameter s = the time at the commanded speeds: arc length / speed, or the
+integral of 1 / speed along a profile) plus the joint velocity and
 acceleration limits, so the speed is exactly the commanded one wherever the limits allow and lower only
 where they do not (reported as SpeedShortfall). toppra is imported here, and only here, behind
 `_import_toppra`.
@@ -111,11 +113,22 @@ class _StrokeTiming:
         return q[0], qd[0], qdd[0]
 
 
+def nominal_time_s(seg: SegmentJoints) -> np.ndarray:
+    """(m,) the time at each sample of a stroke flown at its commanded speeds (s): arc length / speed, or
+    with a speed profile the integral of 1 / speed (linear between samples) along the arc."""
+    arc = seg.arc_mm
+    if seg.profile_mm_s is None:
+        return arc / seg.speed_mm_s
+    u = 1.0 / seg.profile_mm_s
+    return np.concatenate([[0.0], np.cumsum(0.5 * (u[1:] + u[:-1]) * np.diff(arc))])
+
+
 def _stroke_path(seg: SegmentJoints) -> toppra.SplineInterpolator:
-    """The stroke's joint path as a cubic spline of s = arc length / speed (s), knots at the samples."""
+    """The stroke's joint path as a cubic spline of s = the time at its commanded speeds (s, `nominal_time_s`),
+    knots at the samples: s_dot = 1 is the commanded tool speed everywhere along it."""
     arc = seg.arc_mm
     keep = np.concatenate([[True], np.diff(arc) > 1e-6])
-    s = arc[keep] / seg.speed_mm_s
+    s = nominal_time_s(seg)[keep]
     if len(s) < 2:
         raise TimingError(f"stroke {seg.stroke} of patch {seg.patch}: length {arc[-1]:.3g} mm is too short to time")
     return toppra.SplineInterpolator(s, seg.q[keep], bc_type="not-a-knot" if len(s) > 3 else "natural")
@@ -235,14 +248,18 @@ def _shortfalls(robot: RobotModel, st: _StrokeTiming) -> list[SpeedShortfall]:
     sdd_node = np.concatenate([st.sdd, st.sdd[-1:]])
     vel = np.abs(d1 * st.sd[:, None]) / robot.velocity_rad_s
     acc = np.abs(d2 * (st.sd ** 2)[:, None] + d1 * sdd_node[:, None]) / robot.acceleration_rad_s2
+    # arc length and commanded speed at the grid points (s: the time at the commanded speeds)
+    s_knots, arc_knots = nominal_time_s(seg), seg.arc_mm
+    arc = np.interp(st.s, s_knots, arc_knots)
+    commanded = 1.0 / np.interp(arc, arc_knots, 1.0 / seg.speeds_mm_s)
     for a, b in zip(edges[::2], edges[1::2]):
         lo, hi = max(a - 1, 0), min(b, len(st.s) - 1)
         v_ratio, a_ratio = vel[lo:hi + 1].max(axis=0), acc[lo:hi + 1].max(axis=0)
         jv, ja = int(np.argmax(v_ratio)), int(np.argmax(a_ratio))
         limiting = (f"j{jv + 1} velocity" if v_ratio[jv] >= a_ratio[ja] else f"j{ja + 1} acceleration")
+        k = a + int(np.argmin(st.sd[a:b]))
         out.append(SpeedShortfall(
             segment_index=seg.segment_index, patch=seg.patch, stroke=seg.stroke,
-            start_mm=float(st.s[a] * seg.speed_mm_s), end_mm=float(st.s[b - 1] * seg.speed_mm_s),
-            length_mm=float(st.s[-1] * seg.speed_mm_s), min_speed_mm_s=float(st.sd[a:b].min() * seg.speed_mm_s),
-            commanded_mm_s=seg.speed_mm_s, limiting=limiting))
+            start_mm=float(arc[a]), end_mm=float(arc[b - 1]), length_mm=float(arc_knots[-1]),
+            min_speed_mm_s=float(st.sd[k] * commanded[k]), commanded_mm_s=float(commanded[k]), limiting=limiting))
     return out

@@ -58,7 +58,8 @@ def box_mesh(extents=(300.0, 200.0, 150.0), center=(1100.0, 0.0, 800.0), step_mm
 
 
 def film_mm(gun, strokes, points, normals, step_mm=3.0) -> np.ndarray:
-    """Film (mm) at surface points after flying the strokes at their speeds (rectangle rule in time)."""
+    """Film (mm) at surface points after flying the strokes at their speeds, or along their speed profiles
+    (1 / speed linear in arc length between samples), by the rectangle rule in time."""
     film = np.zeros(len(points))
     for s in strokes:
         p, r = s.positions_mm, s.rotations
@@ -66,9 +67,9 @@ def film_mm(gun, strokes, points, normals, step_mm=3.0) -> np.ndarray:
         u = np.arange(0.0, arc[-1], step_mm) + step_mm / 2
         pi = np.stack([np.interp(u, arc, p[:, i]) for i in range(3)], 1)
         ri = r[np.clip(np.searchsorted(arc, u) - 1, 0, len(p) - 2)]
-        dt = step_mm / s.speed_mm_s
+        dt = step_mm * np.interp(u, arc, 1.0 / s.speeds_mm_s)
         for a in range(0, len(u), 200):
-            film += deposition_rate(gun, pi[a:a + 200], ri[a:a + 200], points, normals).sum(axis=0) * dt
+            film += dt[a:a + 200] @ deposition_rate(gun, pi[a:a + 200], ri[a:a + 200], points, normals)
     return film
 
 

@@ -236,3 +236,31 @@ def test_the_sampled_check_counts_positions_past_a_limit(robot):
     assert not check.ok
     assert check.position_over[0] == int(np.sum(q[:, 0] < robot.lower_rad[0] - 1e-9))
     assert check.position_over[1:].sum() == 0 and check.velocity_over.sum() == check.acceleration_over.sum() == 0
+
+
+def test_a_stroke_follows_its_speed_profile(robot, panel):
+    """A stroke whose commanded speed rises from 150 to 300 mm/s along it (1 / speed linear): the sampled
+    tool speed follows the profile and the gun is on for the profile's time."""
+    from dataclasses import replace
+
+    from opl.toolpath import ToolPath
+
+    tp = raster_toolpath([dict(panel, speed_mm_s=150.0)])
+    segs = list(tp.segments)
+    k = next(i for i, s in enumerate(segs) if s.kind == "stroke")
+    s = segs[k]
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(s.positions_mm, axis=0), axis=1))])
+    prof = 1.0 / np.interp(arc, [0.0, arc[-1]], [1.0 / 150.0, 1.0 / 300.0])
+    segs[k] = replace(s, speed_mm_s=300.0, profile_mm_s=prof)
+    tp = ToolPath(tuple(segs), tp.meta)
+    tr = time_joint_path(robot, solve_toolpath(robot, tp))
+    assert not [sf for sf in tr.shortfalls if sf.stroke == s.stroke and sf.patch == s.patch]
+    on = np.flatnonzero(tr.gun_on)
+    first = on[: np.flatnonzero(np.diff(on) > 1)[0] + 1] if np.any(np.diff(on) > 1) else on
+    p = forward_kinematics(robot, tr.q[first])[:, :3, 3]
+    v = np.linalg.norm(np.diff(p, axis=0), axis=1) * tr.sample_rate_hz
+    along = np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1)) - 0.5 * np.linalg.norm(np.diff(p, axis=0), axis=1)
+    want = 1.0 / np.interp(along, [0.0, arc[-1]], [1.0 / 150.0, 1.0 / 300.0])
+    assert np.abs(v / want - 1.0)[2:-2].max() < 0.01
+    expected_s = float(np.trapezoid(1.0 / prof, arc))
+    assert len(first) / tr.sample_rate_hz == pytest.approx(expected_s, abs=2.0 / tr.sample_rate_hz)
