@@ -72,6 +72,15 @@ class Move:
         ext = self.trajectory.position_extrema
         return np.array([e.min for e in ext]), np.array([e.max for e in ext])
 
+    def rate_extrema(self) -> tuple[np.ndarray, np.ndarray]:
+        """(6,) largest |velocity| (rad/s) and |acceleration| (rad/s^2) of each joint along the move, from
+        its jerk-constant phases in closed form (`profile_rate_extrema`)."""
+        return self._rates
+
+    @functools.cached_property
+    def _rates(self) -> tuple[np.ndarray, np.ndarray]:
+        return profile_rate_extrema(self.trajectory)
+
     @functools.cached_property
     def _extrema(self) -> tuple[np.ndarray, np.ndarray]:
         ext = self.trajectory.position_extrema
@@ -111,9 +120,30 @@ def _ruckig_once(robot: RobotModel, start, target, straight: bool = False, exact
 
 
 def _inside(robot: RobotModel, move: Move, exact: bool = True) -> bool:
-    """Whether the move keeps inside the joint position limits (by ruckig's extrema alone, if not exact)."""
+    """Whether the move keeps inside the joint position limits (by ruckig's extrema alone, if not exact),
+    and, exact, inside the true velocity and acceleration limits too: from a moving start ruckig may brake
+    past the (TIMING_LIMIT_FRACTION) limits it was given, and a start near them can then break the true
+    ones (a j6 at 1.0006 x its velocity limit, 70 ms after a stroke)."""
     lo, hi = move.extrema() if exact else move.quick_extrema()
-    return not (np.any(lo < robot.lower_rad - 1e-9) or np.any(hi > robot.upper_rad + 1e-9))
+    if np.any(lo < robot.lower_rad - 1e-9) or np.any(hi > robot.upper_rad + 1e-9):
+        return False
+    if not exact:
+        return True
+    v, a = move.rate_extrema()
+    return not (np.any(v > robot.velocity_rad_s) or np.any(a > robot.acceleration_rad_s2))
+
+
+def _phase_rates(t: np.ndarray, v: np.ndarray, a: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Largest |velocity| and |acceleration| per row of jerk-constant phases (each (rows, phases)): at the
+    phase ends, and for the velocity where the acceleration a + j s crosses zero inside a phase."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s_mid = np.where(np.abs(j) > 1e-12, -a / j, np.nan)
+    s = np.stack([np.zeros_like(t), t, s_mid], axis=-1)  # (rows, phases, 3)
+    ok = np.isfinite(s) & (s >= 0.0) & (s <= t[..., None]) & (t[..., None] > 0.0)
+    s = np.where(ok, s, 0.0)
+    vel = np.abs(v[..., None] + a[..., None] * s + 0.5 * j[..., None] * s * s)
+    acc = np.abs(a[..., None] + j[..., None] * s)
+    return np.where(ok, vel, 0.0).max(axis=(-1, -2)), np.where(ok[..., :2], acc[..., :2], 0.0).max(axis=(-1, -2))
 
 
 def _phase_extrema(t: np.ndarray, p: np.ndarray, v: np.ndarray, a: np.ndarray, j: np.ndarray
@@ -152,6 +182,21 @@ def profile_extrema(trajectory) -> tuple[np.ndarray, np.ndarray]:
             got_lo, got_hi = _phase_extrema(t, p, v, a, j)
             lo, hi = np.minimum(lo, got_lo), np.maximum(hi, got_hi)
     return lo, hi
+
+
+def profile_rate_extrema(trajectory) -> tuple[np.ndarray, np.ndarray]:
+    """(dofs,) largest |velocity| and |acceleration| of a ruckig Trajectory over its profiles' jerk-constant
+    phases and their braking pre-phases, in closed form."""
+    n = trajectory.degrees_of_freedom
+    vmax, amax = np.zeros(n), np.zeros(n)
+    for section in trajectory.profiles:
+        for phases in ([(prof.t, prof.v, prof.a, prof.j) for prof in section],
+                       [(b.t, b.v, b.a, b.j) for b in (prof.brake for prof in section)]):
+            k = len(phases[0][0])
+            t, v, a, j = (np.array([ph[i][:k] for ph in phases], dtype=float) for i in range(4))
+            got_v, got_a = _phase_rates(t, v, a, j)
+            vmax, amax = np.maximum(vmax, got_v), np.maximum(amax, got_a)
+    return vmax, amax
 
 
 def _recomputed(robot: RobotModel, start, target, straight: bool = False) -> Move:

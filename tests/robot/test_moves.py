@@ -118,3 +118,28 @@ def test_profile_extrema_bound_dense_samples_of_random_moves(robot):
         lo, hi = profile_extrema(move.trajectory)
         assert np.all(lo <= got.min(axis=0) + 1e-9) and np.all(hi >= got.max(axis=0) - 1e-9)
         assert np.all(got.min(axis=0) - lo < 1e-4) and np.all(hi - got.max(axis=0) < 1e-4)
+
+
+def test_rate_extrema_are_the_moves_own_and_a_move_that_brakes_past_the_true_limits_is_refused(robot):
+    """From a j6 at 0.9 of its velocity limit still accelerating at 0.9 of its acceleration limit, ruckig's
+    jerk-limited braking overshoots the true velocity limit: the closed-form extrema say so (as dense
+    sampling does), and the exact check refuses the move, so the timing slows the join instead."""
+    from opl.robot.moves import rest, ruckig_move
+
+    q0 = robot.home_q_rad
+    start = (q0, np.r_[np.zeros(5), 0.9 * robot.velocity_rad_s[5]], np.r_[np.zeros(5), 0.9 * robot.acceleration_rad_s2[5]])
+    quick = ruckig_move(robot, start, rest(q0 + 0.5), exact=False)
+    assert quick is not None
+    v, a = quick.rate_extrema()
+    t = np.linspace(0.0, quick.duration_s, 20001)
+    _, qd, qdd = quick.evaluate(t)
+    assert np.allclose(v, np.abs(qd).max(axis=0), rtol=1e-4)
+    assert np.allclose(a, np.abs(qdd).max(axis=0), rtol=2e-3)
+    assert v[5] > robot.velocity_rad_s[5]
+    kept = ruckig_move(robot, start, rest(q0 + 0.5), exact=True)  # the retry from zero acceleration
+    _, qd, qdd = kept.evaluate(np.linspace(0.0, kept.duration_s, 20001))
+    assert np.all(np.abs(qd).max(axis=0) <= robot.velocity_rad_s)
+    assert np.all(np.abs(qdd).max(axis=0) <= robot.acceleration_rad_s2)
+    assert np.allclose(qdd[0], 0.0, atol=1e-9)
+    calm = (q0, np.r_[np.zeros(5), 0.5 * robot.velocity_rad_s[5]], np.zeros(6))
+    assert ruckig_move(robot, calm, rest(q0 + 0.5), exact=True) is not None
