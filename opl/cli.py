@@ -45,7 +45,7 @@ _keep_freed_memory()
 
 from opl.errors import OplError  # noqa: E402
 
-COMMANDS = ("scene", "spacing", "plan", "run", "play", "export", "view", "corner")
+COMMANDS = ("scene", "spacing", "plan", "run", "play", "export", "view", "corner", "sweep")
 
 
 class _Parser(argparse.ArgumentParser):

@@ -23,6 +23,7 @@ LAYERS = (
     ("opl.coating",),
     ("opl.review",),
     ("opl.run",),
+    ("opl.sweep",),
     ("opl.cli", "opl.commands", "opl.__main__"),
 )
 

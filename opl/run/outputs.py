@@ -226,13 +226,13 @@ class _ForkedWriters:
     Where fork is not available, or the child fails, they run here instead on join (so an error surfaces
     as usual). Each writer writes atomically, so a failed child leaves no partial file."""
 
-    def __init__(self, writers):
+    def __init__(self, writers, fork: bool = True):
         import multiprocessing as mp
 
         self.writers = list(writers)
         self.process = None
         self.queue = None
-        if self.writers and "fork" in mp.get_all_start_methods() and (os.cpu_count() or 1) > 1:
+        if fork and self.writers and "fork" in mp.get_all_start_methods() and (os.cpu_count() or 1) > 1:
             ctx = mp.get_context("fork")
             sys.stdout.flush()  # else the child would print the parent's buffered text again
             sys.stderr.flush()
@@ -410,7 +410,7 @@ def _write_recording_at(data, path: Path) -> Path:
 
 def write_outputs(result, out_dir: Path, *, recording: bool = True, plots: bool = True,
                   helper: Helper | None = None, files: OutputFiles | None = None,
-                  report_of=build_report) -> tuple[dict[str, Path], dict]:
+                  report_of=build_report, fork: bool = True) -> tuple[dict[str, Path], dict]:
     """Write every output of a run into out_dir; returns ({name: path}, the report). result: a RunResult
     (`opl run`: every output) or a replayed one (`opl play`: no trajectory.csv, the program is the input),
     report_of: its report.json builder (result -> dict). Every file goes to a
@@ -418,7 +418,9 @@ def write_outputs(result, out_dir: Path, *, recording: bool = True, plots: bool 
     none. helper: an `opl.workers.Helper`; where it runs a process, that process draws the plots and
     writes the recording (it has imported matplotlib and rerun meanwhile) while this one writes the CSVs;
     else a child forked here draws the plots and writes two of the CSVs. files: the run's `OutputFiles`
-    (its run_scene on_stage: what it started during the run is committed with the rest)."""
+    (its run_scene on_stage: what it started during the run is committed with the rest). fork: False
+    writes everything in this process, without a helper (one process per run: a sweep's case, where the
+    other cores run other cases)."""
     from opl.io.trajectory_csv import write_execution_csv, write_trajectory_csv
 
     out_dir = Path(out_dir)
@@ -461,7 +463,7 @@ def write_outputs(result, out_dir: Path, *, recording: bool = True, plots: bool 
                 paths = {name: files.tmp(name) for name in PLOT_FILES}
                 child.append(lambda: write_film_plots(result.scene, result.part, result.coating, out_dir,
                                                       paths=paths))
-            job = _ForkedWriters(child)
+            job = _ForkedWriters(child, fork=fork)
             written = {"executed.csv": write_execution_csv(tmp["executed.csv"], robot, result.execution)}
             if recording:
                 written["recording.rrd"] = _write_recording_at(run_recording_data(result), tmp["recording.rrd"])
