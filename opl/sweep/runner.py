@@ -1,7 +1,8 @@
 """`run_sweep`: a sweep's cases through a backend, the finished ones reused, sweep.csv kept up to date.
 
 The orchestrator of a sweep: it alone owns the backend's workers. It plans the cases (`plan_cases`),
-takes those an earlier sweep finished as they are (`finished`), runs the rest with `run_case` on the
+takes those an earlier sweep finished as they are (`finished`), fails those whose scene does not
+validate with their values at once (the scene loader's message), runs the rest with `run_case` on the
 backend, and rewrites DIR/sweep.csv as each case ends, so a sweep stopped at any point (Ctrl-C, exit
 code 130) leaves the CSV of what is done; DIR/pareto.png at the end, or at the stop.
 """
@@ -14,9 +15,9 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from opl.errors import ConfigError
+from opl.errors import ConfigError, OplError
 from opl.sweep.backends import BACKENDS, run_local, run_ray
-from opl.sweep.case import CaseOutcome, CaseTask, finished, plan_cases, run_case
+from opl.sweep.case import CaseOutcome, CaseTask, case_scene, finished, plan_cases, run_case
 from opl.sweep.grid import Sweep
 from opl.sweep.outputs import CSV_FILE, PARETO_FILE, plot_pareto, write_csv
 
@@ -36,6 +37,16 @@ class SweepResult:
 
 def _lost(task: CaseTask, why: str) -> CaseOutcome:
     return CaseOutcome(task.case_id, "failed", why)
+
+
+def _rejected(task: CaseTask) -> CaseOutcome | None:
+    """The failed outcome of a case whose scene does not validate with its values (what `run_case`
+    would say first), settled here without a worker; None for a valid one."""
+    try:
+        case_scene(task)
+    except OplError as exc:
+        return CaseOutcome(task.case_id, "failed", " ".join(str(exc).split()), wall_s=0.0)
+    return None
 
 
 class _Bar:
@@ -81,7 +92,7 @@ def run_sweep(sweep: Sweep, out_dir: str | os.PathLike, *, backend: str = "local
     tasks = plan_cases(sweep, out_dir, recording=recording)
     outcomes: dict[str, CaseOutcome] = {}
     for task in tasks:
-        done = finished(task)
+        done = finished(task) or _rejected(task)
         if done is not None:
             outcomes[task.case_id] = done
     todo = [t for t in tasks if t.case_id not in outcomes]
