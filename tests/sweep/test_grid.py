@@ -123,3 +123,24 @@ def test_the_pareto_front_is_what_no_other_point_beats():
         for i in set(range(n)) - dominated:
             assert any((t[i], w[i]) == (t[j], w[j]) for j in front)
         assert [t[i] for i in front] == sorted(t[i] for i in front)
+
+
+def test_the_readmes_sweep_file_has_16_cases_on_the_shipped_scenes(tmp_path):
+    """The README's example sweep, on the shipped scenes: every key is one the scenes have."""
+    import json
+    import re
+    from pathlib import Path
+
+    from opl.sweep.case import load_sweep, plan_cases
+
+    root = Path(__file__).resolve().parents[2]
+    m = re.search(r"<!-- sweep-example -->\n```toml\n(.*?)```", (root / "README.md").read_text(), re.S)
+    assert m, "README.md has no sweep-example block"
+    text = re.sub(r'"(\w+\.toml)"', lambda f: json.dumps(str(root / "scenes" / f.group(1))), m.group(1))
+    path = tmp_path / "sweep.toml"  # as if beside the shipped scenes
+    path.write_text(text)
+    tasks = plan_cases(load_sweep(path), tmp_path)
+    assert len(tasks) == 16 and len({t.case_id for t in tasks}) == 16
+    assert {Path(t.scene).name for t in tasks} == {"panel.toml", "seat.toml"}
+    assert tasks[1].params == {"gun.standoff_mm": 180.0, "coating.target_mm": 0.8, "planning.seed": 1,
+                               "planning.spacing_tolerance": 0.04}
