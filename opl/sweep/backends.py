@@ -24,9 +24,16 @@ WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THRE
               "MPLBACKEND": "Agg"}
 
 
-def _init_local_worker(parent_pid: int) -> None:
+#: What a pool worker imports when it starts (`run_local`'s default): what every case runs, so that
+#: a case's wall time is its own, not its worker's start-up's.
+CASE_IMPORTS = ("pybullet", "opl.run.pipeline", "opl.run.outputs", "opl.robot.execution", "opl.robot.collision",
+                "opl.review.plots")
+
+
+def _init_local_worker(parent_pid: int, imports: tuple[str, ...]) -> None:
     """In a pool worker: die with the sweep (Linux), leave Ctrl-C to it, keep stdout quiet, and import
-    the run's stages once (not per case; PyBullet's banner on import goes nowhere)."""
+    `imports` once (PyBullet's banner on import goes nowhere)."""
+    import importlib
     import signal
 
     from opl.workers import _die_with
@@ -38,43 +45,35 @@ def _init_local_worker(parent_pid: int) -> None:
     saved = os.dup(2)
     os.dup2(null, 2)
     try:
-        warm_imports()
+        for name in imports:
+            try:
+                importlib.import_module(name)
+            except ImportError:
+                pass  # the case that needs it reports it
     finally:
         os.dup2(saved, 2)
         os.close(saved)
         os.close(null)
 
 
-def warm_imports() -> None:
-    """Import what every case runs (the stages, PyBullet)."""
-    import importlib
-
-    for name in ("pybullet", "opl.run.pipeline", "opl.run.outputs", "opl.robot.execution", "opl.robot.collision",
-                 "opl.review.plots"):
-        try:
-            importlib.import_module(name)
-        except ImportError:
-            pass  # the case that needs it reports it
-
-
-def run_local(fn: Callable[[T], R], tasks: Iterable[T], workers: int,
-              lost: Callable[[T, str], R]) -> Iterator[R]:
+def run_local(fn: Callable[[T], R], tasks: Iterable[T], workers: int, lost: Callable[[T, str], R],
+              imports: tuple[str, ...] = CASE_IMPORTS) -> Iterator[R]:
     """fn(task) for each task in a pool of `workers` processes started with spawn (fresh interpreters,
-    none of this process's threads or state), each set up with WORKER_ENV; results as they finish.
+    none of this process's threads or state), each set up with WORKER_ENV and importing `imports` as it
+    starts; results as they finish.
     A worker that dies (a crash in a library, killed for memory) takes down the pool: the tasks it lost
     are run again, each alone, and the one that still dies gives lost(task, why)."""
     tasks = list(tasks)
     retry: list[T] = []
-    for result in _pool_round(fn, tasks, workers, retry):
-        yield result
+    yield from _pool_round(fn, tasks, workers, imports, retry)
     for task in retry:
         again: list[T] = []
-        yield from _pool_round(fn, [task], 1, again)
+        yield from _pool_round(fn, [task], 1, imports, again)
         if again:
             yield lost(task, "its worker process died (a crash or out of memory)")
 
 
-def _pool_round(fn, tasks: list, workers: int, lost_tasks: list) -> Iterator:
+def _pool_round(fn, tasks: list, workers: int, imports: tuple[str, ...], lost_tasks: list) -> Iterator:
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from concurrent.futures.process import BrokenProcessPool
@@ -85,7 +84,7 @@ def _pool_round(fn, tasks: list, workers: int, lost_tasks: list) -> Iterator:
     os.environ.update(WORKER_ENV)  # what the spawned interpreters start with, before any import
     try:
         pool = ProcessPoolExecutor(max_workers=max(1, min(workers, len(tasks))), mp_context=mp.get_context("spawn"),
-                                   initializer=_init_local_worker, initargs=(os.getpid(),))
+                                   initializer=_init_local_worker, initargs=(os.getpid(), tuple(imports)))
         futures = {pool.submit(fn, t): t for t in tasks}  # the workers start here, with that environment
     finally:
         for k, v in saved.items():

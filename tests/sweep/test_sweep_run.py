@@ -70,7 +70,7 @@ def test_a_second_sweep_reuses_every_finished_case(small_sweep, local_sweep, cap
 def test_workers_start_with_one_blas_thread_and_no_helper():
     keys = list(WORKER_ENV)
     saved = {k: os.environ.get(k) for k in keys}
-    got = list(run_local(os.getenv, keys, 2, lambda task, why: why))
+    got = list(run_local(os.getenv, keys, 2, lambda task, why: why, imports=("numpy",)))
     assert sorted(got) == sorted(WORKER_ENV.values())
     assert {k: os.environ.get(k) for k in keys} == saved  # this process's environment as it was
 
