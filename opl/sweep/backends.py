@@ -120,14 +120,6 @@ def _stop_workers(pool) -> None:
         process.join(timeout=5)
 
 
-def ray_available() -> bool:
-    try:
-        import ray  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 def run_ray(fn: Callable[[T], R], tasks: Iterable[T], workers: int | None, lost: Callable[[T, str], R],
             address: str | None = None) -> Iterator[R]:
     """fn(task) for each task as a Ray task (one CPU each), at most `workers` at once (None: as many as
@@ -167,7 +159,9 @@ def run_ray(fn: Callable[[T], R], tasks: Iterable[T], workers: int | None, lost:
                 task = running.pop(ref)
                 try:
                     result = ray.get(ref)
-                except ray.exceptions.RayError as exc:
+                except ray.exceptions.RayTaskError:
+                    raise  # fn raised: a bug, raised here as the local pool raises it
+                except ray.exceptions.RayError as exc:  # the worker or its node died, or ran out of memory
                     result = lost(task, " ".join(f"its Ray worker died ({type(exc).__name__})".split()))
                 yield result
             running |= {remote.remote(t): t for t in itertools.islice(pending, len(done))}

@@ -109,7 +109,11 @@ def test_ctrl_c_keeps_the_finished_cases_and_the_csv_of_them(small_sweep, local_
     _, rows = read_csv(out / "sweep.csv")
     assert len(done) == 1 and [r["case_id"] for r in rows if r["status"] == "ok"] == sorted(done)
     assert [r["gun.standoff_mm"] for r in rows] == ["180.0", "-5.0"]  # the bad value failed without a run
-    assert workers and not any(_running(pid) for pid in workers)
+    assert workers  # the pool's worker (and multiprocessing's resource tracker): gone soon after the sweep
+    deadline = time.monotonic() + 15
+    while any(_running(pid) for pid in workers) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not [pid for pid in workers if _running(pid)]
     # run again: the finished case is kept, the rest run, and all is as an uninterrupted sweep's
     (finished,) = done
     kept = {k: v for k, v in _mtimes(out).items() if k.startswith(f"cases/{finished}")}
