@@ -76,12 +76,14 @@ def plot_pareto(path: Path, outcomes: Sequence[CaseOutcome], title: str = "sweep
         ax.scatter([t[i] for i in front], [w[i] for i in front], s=110, facecolors="none", edgecolors="#c62828",
                    linewidths=1.5, zorder=4)
         ax.legend(loc="lower right", fontsize=8, frameon=False)
+        low, high = ax.get_ylim()
+        ax.set_ylim(low, min(high, 100.5))  # a fraction: no room above 100 %
     else:
         ax.text(0.5, 0.5, "no finished case", ha="center", va="center", transform=ax.transAxes)
     failed = sum(o.status != "ok" for o in outcomes)
     ax.set_xlabel("cycle time (s)")
     ax.set_ylabel("film within tolerance (% of the area to paint)")
-    ax.set_title(f"{title}: {len(ok)} cases" + (f" ({failed} failed, not shown)" if failed else ""))
+    ax.set_title(f"{title}: {len(ok)} finished cases" + (f" ({failed} failed, not shown)" if failed else ""))
     ax.grid(alpha=0.3)
     fig.tight_layout()
     with atomic_path(path) as tmp:
