@@ -1,14 +1,16 @@
 """`run_case` on its own, in this process: a case that fails (a bug included) returns a failed outcome
 with one line, leaves no marker and raises nothing; a pool worker that dies fails its case only."""
 
+import json
 import signal
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
 from opl.errors import PlanningError
 from opl.sweep.backends import run_local
-from opl.sweep.case import CASE_MARKER, load_sweep, plan_cases, run_case
+from opl.sweep.case import CASE_MARKER, finished, load_sweep, plan_cases, run_case
 
 from .conftest import write_sweep
 
@@ -58,3 +60,25 @@ def test_a_worker_that_dies_fails_its_task_only():
     got = list(run_local(signal.raise_signal, tasks, 1, lambda task, why: (task, why), imports=()))
     assert sorted(got, key=str) == sorted([None, None, (signal.SIGKILL, "its worker process died (a crash or out "
                                                                         "of memory)")], key=str)
+
+
+def _finish(task, recording: bool) -> None:
+    folder = Path(task.case_dir)
+    report = {"thickness": {"within_tolerance_area_fraction": 0.9}, "cycle_time_s": 10.0, "gun_on_time_s": 8.0,
+              "paint": {"sprayed_mm3": 1e5, "transfer_efficiency": 0.6}, "unreachable_strokes": [{}, {}]}
+    (folder / "report.json").write_text(json.dumps(report))
+    (folder / CASE_MARKER).write_text(json.dumps({"case_id": task.case_id, "recording": recording, "wall_s": 3.5}))
+
+
+def test_a_case_is_reused_only_where_its_marker_names_it_and_it_has_what_is_wanted(task):
+    assert finished(task) is None  # the marker names another case
+    _finish(task, recording=False)
+    done = finished(task)
+    assert (done.status, done.reused, done.wall_s) == ("ok", True, 3.5)
+    assert done.figures == {"within_tolerance_area_fraction": 0.9, "cycle_time_s": 10.0, "gun_on_time_s": 8.0,
+                            "sprayed_mm3": 1e5, "transfer_efficiency": 0.6, "unreachable_strokes_count": 2}
+    assert finished(replace(task, recording=True)) is None  # a recording is wanted now: run it again
+    _finish(task, recording=True)
+    assert finished(replace(task, recording=False)) is not None  # one with a recording does for one without
+    (Path(task.case_dir) / "report.json").unlink()
+    assert finished(task) is None  # the marker without the outputs: not finished
