@@ -9,6 +9,7 @@ not by threads or a helper inside a case.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import os
 from typing import Callable, Iterable, Iterator, TypeVar
@@ -22,6 +23,21 @@ BACKENDS = ("local", "ray")
 #: matplotlib without a display.
 WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPL_HELPER": "0",
               "MPLBACKEND": "Agg"}
+
+
+@contextlib.contextmanager
+def _environment(values: dict[str, str]) -> Iterator[None]:
+    """This process's environment with `values` set, for the processes started meanwhile; restored after."""
+    saved = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 #: What a pool worker imports when it starts (`run_local`'s default): what every case runs, so that
@@ -80,18 +96,10 @@ def _pool_round(fn, tasks: list, workers: int, imports: tuple[str, ...], lost_ta
 
     if not tasks:
         return
-    saved = {k: os.environ.get(k) for k in WORKER_ENV}
-    os.environ.update(WORKER_ENV)  # what the spawned interpreters start with, before any import
-    try:
+    with _environment(WORKER_ENV):  # what the spawned interpreters start with, before any import
         pool = ProcessPoolExecutor(max_workers=max(1, min(workers, len(tasks))), mp_context=mp.get_context("spawn"),
                                    initializer=_init_local_worker, initargs=(os.getpid(), tuple(imports)))
         futures = {pool.submit(fn, t): t for t in tasks}  # the workers start here, with that environment
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
     finished = False
     try:
         for future in as_completed(futures):
@@ -140,14 +148,15 @@ def run_ray(fn: Callable[[T], R], tasks: Iterable[T], workers: int | None, lost:
         return
     started = not ray.is_initialized()
     if started:
-        options = dict(runtime_env={"env_vars": dict(WORKER_ENV)}, include_dashboard=False,
-                       logging_level=logging.WARNING, log_to_driver=False, configure_logging=True)
-        if address is None:
-            options["num_cpus"] = workers or os.cpu_count() or 1
-        try:
-            ray.init(address=address, **options)
-        except (ConnectionError, ValueError, RuntimeError) as exc:
-            raise ConfigError(f"--address {address}: cannot connect to a Ray cluster ({exc})") from None
+        options = dict(include_dashboard=False, logging_level=logging.WARNING, log_to_driver=False)
+        if address is None:  # Ray's processes, started here, inherit WORKER_ENV (and prestart workers with it)
+            with _environment(WORKER_ENV):
+                ray.init(num_cpus=workers or os.cpu_count() or 1, **options)
+        else:  # a cluster's workers get it from the job's runtime environment
+            try:
+                ray.init(address=address, runtime_env={"env_vars": dict(WORKER_ENV)}, **options)
+            except (ConnectionError, ValueError, RuntimeError) as exc:
+                raise ConfigError(f"--address {address}: cannot connect to a Ray cluster ({exc})") from None
     remote = ray.remote(num_cpus=1, max_retries=0)(fn)
     limit = len(tasks) if workers is None else max(1, workers)
     pending = iter(tasks)
