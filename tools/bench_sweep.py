@@ -68,15 +68,12 @@ def main(argv: list[str]) -> int:
         rows.append(("local, 2 workers", two, n, cpu))
         ray_row = None
         if not args.no_ray:
-            import logging
-
             import ray
 
-            from opl.sweep.backends import WORKER_ENV
+            from opl.sweep.backends import start_ray
 
             start = time.perf_counter()
-            ray.init(num_cpus=2, runtime_env={"env_vars": dict(WORKER_ENV)}, include_dashboard=False,
-                     logging_level=logging.WARNING, log_to_driver=False)
+            start_ray(2)  # as `opl sweep --backend ray --workers 2` starts it (and then uses it)
             init_s = time.perf_counter() - start
             try:
                 wall, n, _ = timed_sweep(sweep_file, "ray", 2)

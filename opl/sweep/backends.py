@@ -128,6 +128,39 @@ def _stop_workers(pool) -> None:
         process.join(timeout=5)
 
 
+def ray_module():
+    """The `ray` module, or a ConfigError saying how to install it (it is an optional extra)."""
+    from opl.errors import ConfigError
+
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError("--backend ray: Ray is not installed (pip install 'opl[ray]')") from None
+    return ray
+
+
+def start_ray(workers: int | None = None, address: str | None = None) -> bool:
+    """Start Ray here (address None: a local instance with `workers` CPUs, default all) or connect to a
+    cluster, unless this process has Ray started already; True if it started it (and so stops it)."""
+    import logging
+
+    from opl.errors import ConfigError
+
+    ray = ray_module()
+    if ray.is_initialized():
+        return False
+    options = dict(include_dashboard=False, logging_level=logging.WARNING, log_to_driver=False)
+    if address is None:  # Ray's processes, started here, inherit WORKER_ENV (and prestart workers with it)
+        with _environment(WORKER_ENV):
+            ray.init(num_cpus=workers or os.cpu_count() or 1, **options)
+    else:  # a cluster's workers get it from the job's runtime environment
+        try:
+            ray.init(address=address, runtime_env={"env_vars": dict(WORKER_ENV)}, **options)
+        except (ConnectionError, ValueError, RuntimeError) as exc:
+            raise ConfigError(f"--address {address}: cannot connect to a Ray cluster ({exc})") from None
+    return True
+
+
 def run_ray(fn: Callable[[T], R], tasks: Iterable[T], workers: int | None, lost: Callable[[T, str], R],
             address: str | None = None) -> Iterator[R]:
     """fn(task) for each task as a Ray task (one CPU each), at most `workers` at once (None: as many as
@@ -135,28 +168,11 @@ def run_ray(fn: Callable[[T], R], tasks: Iterable[T], workers: int | None, lost:
     address None: a Ray instance started here for the sweep (with `workers` CPUs); else the cluster's
     ("auto", "ray://head:10001", "head:6379"), whose nodes need opl installed and the sweep's files at
     the same paths."""
-    import logging
-
-    from opl.errors import ConfigError
-
-    try:
-        import ray
-    except ImportError:
-        raise ConfigError("--backend ray: Ray is not installed (pip install 'opl[ray]')") from None
     tasks = list(tasks)
     if not tasks:
         return
-    started = not ray.is_initialized()
-    if started:
-        options = dict(include_dashboard=False, logging_level=logging.WARNING, log_to_driver=False)
-        if address is None:  # Ray's processes, started here, inherit WORKER_ENV (and prestart workers with it)
-            with _environment(WORKER_ENV):
-                ray.init(num_cpus=workers or os.cpu_count() or 1, **options)
-        else:  # a cluster's workers get it from the job's runtime environment
-            try:
-                ray.init(address=address, runtime_env={"env_vars": dict(WORKER_ENV)}, **options)
-            except (ConnectionError, ValueError, RuntimeError) as exc:
-                raise ConfigError(f"--address {address}: cannot connect to a Ray cluster ({exc})") from None
+    ray = ray_module()
+    started = start_ray(workers, address)
     remote = ray.remote(num_cpus=1, max_retries=0)(fn)
     limit = len(tasks) if workers is None else max(1, workers)
     pending = iter(tasks)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from opl.errors import ConfigError, OplError
-from opl.sweep.backends import BACKENDS, run_local, run_ray
+from opl.sweep.backends import BACKENDS, ray_module, run_local, run_ray
 from opl.sweep.case import CaseOutcome, CaseTask, case_scene, finished, plan_cases, run_case
 from opl.sweep.grid import Sweep
 from opl.sweep.outputs import CSV_FILE, PARETO_FILE, plot_pareto, write_csv
@@ -86,6 +86,8 @@ def run_sweep(sweep: Sweep, out_dir: str | os.PathLike, *, backend: str = "local
         raise ConfigError(f"--workers {workers}: must be at least 1")
     if address is not None and backend != "ray":
         raise ConfigError(f"--address {address}: is for --backend ray")
+    if backend == "ray":
+        ray_module()  # installed, or say so before anything starts
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError(f"--out {out_dir}: exists and is not a folder")

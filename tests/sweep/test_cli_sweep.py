@@ -1,6 +1,8 @@
 """A bad sweep file or option: exit code 2, one line naming the file, key or option and its value, and
 nothing written (no run starts)."""
 
+import sys
+
 import pytest
 
 from opl.cli import main
@@ -60,3 +62,11 @@ def test_bad_options(tmp_path, capsys, options, needle):
     path = write_sweep(tmp_path / "in")
     out = tmp_path / "out"
     expect_error(capsys, ["sweep", str(path), "--out", str(out), "--no-progress", *options], out, needle)
+
+
+def test_the_ray_backend_without_ray_says_how_to_install_it(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if not installed: `import ray` raises ImportError
+    path = write_sweep(tmp_path / "in")
+    out = tmp_path / "out"
+    expect_error(capsys, ["sweep", str(path), "--out", str(out), "--backend", "ray"], out,
+                 "--backend ray: Ray is not installed (pip install 'opl[ray]')")
