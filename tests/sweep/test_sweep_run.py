@@ -93,8 +93,10 @@ def _running(pid: int) -> bool:
 def test_ctrl_c_keeps_the_finished_cases_and_the_csv_of_them(small_sweep, local_sweep, tmp_path, capsys):
     out = tmp_path / "out"
     argv = ["sweep", str(small_sweep), "--out", str(out), "--workers", "1", "--no-progress", "--no-recording"]
+    # Ctrl-C as a terminal sends it: the sweep starts with SIGINT at its default (a test worker may run
+    # with it ignored, which a child inherits, and Python then never raises KeyboardInterrupt)
     proc = subprocess.Popen([sys.executable, "-m", "opl.cli", *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+                            text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 120
     while not list(out.glob(f"cases/*/{CASE_MARKER}")):  # the first case finished, the second running
         assert proc.poll() is None, proc.communicate()
