@@ -156,28 +156,24 @@ def _timed_program(robot, strokes, gaps, q_start, target_end, moving, timed, ski
         end = target_end if gap.after is None else timed[gap.after].state(False)
         return start, end
 
-    chains = _join(robot, strokes, gaps, timed, moving, ends, range(len(gaps)))
-    routes, found = {g: "planned" for g in chains}, {}
-    if checker is not None and chains:
-        routes, found = _clear_moves(robot, checker, chains, ends, strokes, gaps, part_mesh, use_floor,
-                                     margin_mm, map)
-        # A stroke that runs into a gap at speed can carry the arm into the part before any route can turn
-        # it away: where no route cleared a gap, the strokes around it are joined at rest and it is routed again.
-        touched = set()
-        for g in (g for g, n in found.items() if n):
-            for kk, side in ((gaps[g].before, 1), (gaps[g].after, 0)):
-                if kk is not None and moving[kk][side] > 0.0:
-                    moving[kk][side] = 0.0
-                    touched.add(kk)
-        for kk in touched:
-            timed[kk] = time_stroke(robot, strokes[kk], *moving[kk])
-        again = [g for g in chains if gaps[g].before in touched or gaps[g].after in touched]
-        if again:
-            redo = _join(robot, strokes, gaps, timed, moving, ends, again)
-            r2, f2 = _clear_moves(robot, checker, redo, ends, strokes, gaps, part_mesh, use_floor, margin_mm, map)
-            chains.update(redo)
-            routes.update(r2)
-            found.update(f2)
+    # A gap no route clears is never run through: the stroke it leads to is left out (reported) and the
+    # gap joins the next one, until every gap clears or no stroke is left to drop.
+    while True:
+        chains, routes, found = _routed(robot, strokes, gaps, timed, moving, ends, checker, part_mesh, use_floor,
+                                        margin_mm, map)
+        blocked = [g for g, n in found.items() if n]
+        drop = {gaps[g].after if gaps[g].after is not None else gaps[g].before for g in blocked} - {None}
+        if not drop or len(drop) >= len(strokes):
+            break
+        for kk in sorted(drop):
+            seg = strokes[kk]
+            skipped.append(SkippedStroke(seg.patch, seg.stroke, float(seg.arc_mm[-1]),
+                                         "no gun-off move reaches it without the arm touching the part or itself"))
+            del timed[kk]
+        strokes, gaps, timed, moving = _without(strokes, gaps, timed, moving, drop)
+        if strokes and target_end is None and moving[len(strokes) - 1][1] > 0.0:  # the program ends at rest
+            moving[len(strokes) - 1][1] = 0.0
+            timed[len(strokes) - 1] = time_stroke(robot, strokes[-1], *moving[len(strokes) - 1])
     pieces: list = []
     reports: list[GunOffMove] = []
     clock = 0.0
@@ -198,6 +194,34 @@ def _timed_program(robot, strokes, gaps, q_start, target_end, moving, timed, ski
             clock += timed[gap.after].duration_s
     shortfalls = tuple(sf for k in range(len(strokes)) for sf in _shortfalls(robot, timed[k]))
     return _sample(robot, pieces, q_start, sample_rate_hz, shortfalls, tuple(reports), skipped)
+
+
+def _routed(robot, strokes, gaps, timed, moving, ends, checker, part_mesh, use_floor, margin_mm, map):
+    """The gun-off chains of every gap, checked and re-routed where obstacles are checked (`_clear_moves`):
+    (chains, routes, found), found[g] the contact samples left on gap g's route. A stroke that runs into a
+    gap at speed can carry the arm into the part before any route can turn it away: where no route cleared
+    a gap, the strokes around it are joined at rest (re-timed in `timed`, `moving`) and it is routed again."""
+    chains = _join(robot, strokes, gaps, timed, moving, ends, range(len(gaps)))
+    routes, found = {g: "planned" for g in chains}, {}
+    if checker is None or not chains:
+        return chains, routes, found
+    routes, found = _clear_moves(robot, checker, chains, ends, strokes, gaps, part_mesh, use_floor, margin_mm, map)
+    touched = set()
+    for g in (g for g, n in found.items() if n):
+        for kk, side in ((gaps[g].before, 1), (gaps[g].after, 0)):
+            if kk is not None and moving[kk][side] > 0.0:
+                moving[kk][side] = 0.0
+                touched.add(kk)
+    for kk in touched:
+        timed[kk] = time_stroke(robot, strokes[kk], *moving[kk])
+    again = [g for g in chains if gaps[g].before in touched or gaps[g].after in touched]
+    if again:
+        redo = _join(robot, strokes, gaps, timed, moving, ends, again)
+        r2, f2 = _clear_moves(robot, checker, redo, ends, strokes, gaps, part_mesh, use_floor, margin_mm, map)
+        chains.update(redo)
+        routes.update(r2)
+        found.update(f2)
+    return chains, routes, found
 
 
 def _join(robot: RobotModel, strokes: list, gaps: list, timed: dict, moving: dict, ends, which) -> dict[int, Chain]:

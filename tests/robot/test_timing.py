@@ -264,3 +264,35 @@ def test_a_stroke_follows_its_speed_profile(robot, panel):
     assert np.abs(v / want - 1.0)[2:-2].max() < 0.01
     expected_s = float(np.trapezoid(1.0 / prof, arc))
     assert len(first) / tr.sample_rate_hz == pytest.approx(expected_s, abs=2.0 / tr.sample_rate_hz)
+
+
+def test_a_stroke_no_clear_move_reaches_is_left_out_and_the_program_goes_on(robot, panel, monkeypatch):
+    """Where no route clears the gun-off move into the middle stroke of three (the checks made to say so),
+    the program leaves that stroke out, says why, and joins the first stroke to the third; nothing it
+    runs was found in contact."""
+    import trimesh
+
+    import opl.robot.timing as timing
+    from opl.robot.limits import check_limits
+
+    jp = solve_toolpath(robot, raster_toolpath([dict(panel, height_mm=200.0)]))
+    strokes = [s for s in jp.segments if s.kind == "stroke"]
+    blocked = (strokes[1].patch, strokes[1].stroke)
+    real = timing._clear_moves
+
+    def clear_moves(robot_, checker, chains, ends, strokes_, gaps, *args):
+        routes, found = real(robot_, checker, chains, ends, strokes_, gaps, *args)
+        for g in chains:  # the move into the blocked stroke keeps touching whatever route is tried
+            after = gaps[g].after
+            if after is not None and (strokes_[after].patch, strokes_[after].stroke) == blocked:
+                found[g] = 5
+        return routes, found
+
+    monkeypatch.setattr(timing, "_clear_moves", clear_moves)
+    far = trimesh.creation.box(extents=(50.0, 50.0, 50.0)).apply_translation([-1500.0, 0.0, 200.0])
+    tr = time_joint_path(robot, jp, part_mesh=far)
+    assert [(s.patch, s.stroke) for s in tr.skipped] == [blocked]
+    assert "no gun-off move reaches it" in tr.skipped[0].reason
+    assert np.count_nonzero(np.diff(tr.gun_on.astype(int)) == 1) == 2
+    assert not any(m.contact_samples for m in tr.moves)
+    assert check_limits(robot, tr.time_s, tr.q).ok
