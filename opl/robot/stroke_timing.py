@@ -139,6 +139,9 @@ def _stroke_path(seg: SegmentJoints) -> toppra.SplineInterpolator:
 CHECK_POINTS = 8
 #: Rounds of halving the grid intervals where the check finds a limit broken, before the stroke is slowed.
 REFINE_ROUNDS = 6
+#: The check holds the stroke this far inside the true limits: its CHECK_POINTS can miss a peak between
+#: them by a little (a j1 at 1.0008 x its acceleration limit in the 4 ms samples).
+CHECK_MARGIN = 0.998
 
 
 def time_stroke(robot: RobotModel, seg: SegmentJoints, start_fraction: float = 1.0,
@@ -157,7 +160,7 @@ def time_stroke(robot: RobotModel, seg: SegmentJoints, start_fraction: float = 1
     st = _toppra(robot, seg, path, grid, start_fraction, end_fraction)
     for _ in range(REFINE_ROUNDS):
         vr, ar = limit_ratios(robot, st)
-        over = np.maximum(vr, ar) > 1.0
+        over = np.maximum(vr, ar) > CHECK_MARGIN
         if not over.any():
             return st
         # halve the intervals over the limit and their neighbours (the peak may move as the grid changes)
@@ -166,9 +169,9 @@ def time_stroke(robot: RobotModel, seg: SegmentJoints, start_fraction: float = 1
         st = _toppra(robot, seg, path, grid, start_fraction, end_fraction)
     vr, ar = limit_ratios(robot, st)
     worst_v, worst_a = float(vr.max()), float(ar.max())
-    if worst_v <= 1.0 and worst_a <= 1.0:
+    if worst_v <= CHECK_MARGIN and worst_a <= CHECK_MARGIN:
         return st
-    return slowed(st, (1.0 - 1e-9) * min(1.0 / worst_v, 1.0 / math.sqrt(worst_a)))
+    return slowed(st, (1.0 - 1e-9) * min(CHECK_MARGIN / worst_v, math.sqrt(CHECK_MARGIN / worst_a)))
 
 
 def limit_ratios(robot: RobotModel, st: _StrokeTiming) -> tuple[np.ndarray, np.ndarray]:
