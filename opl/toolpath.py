@@ -14,6 +14,25 @@ import numpy as np
 SEGMENT_KINDS = ("stroke", "turn", "transition", "approach", "retreat")
 
 
+def arc_length_mm(points_mm: np.ndarray) -> np.ndarray:
+    """(n,) cumulative path length (mm) from the first of the points (n, 3)."""
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points_mm, axis=0), axis=1))])
+
+
+def commanded_speeds_mm_s(speed_mm_s: float, profile_mm_s: np.ndarray | None, n: int) -> np.ndarray:
+    """(n,) a stroke's commanded tool speed at each of its n points: its profile, or speed_mm_s throughout."""
+    return profile_mm_s if profile_mm_s is not None else np.full(n, float(speed_mm_s))
+
+
+def commanded_time_s(arc_mm: np.ndarray, speed_mm_s: float, profile_mm_s: np.ndarray | None) -> np.ndarray:
+    """(n,) the time at each point (arc positions arc_mm) of a stroke flown at its commanded speeds: arc
+    length / speed, or with a profile the integral of 1 / speed, linear between the points."""
+    if profile_mm_s is None:
+        return arc_mm / speed_mm_s
+    u = 1.0 / profile_mm_s
+    return np.concatenate([[0.0], np.cumsum(0.5 * (u[1:] + u[:-1]) * np.diff(arc_mm))])
+
+
 @dataclass(frozen=True)
 class Segment:
     """One piece of the tool path.
@@ -53,9 +72,7 @@ class Segment:
     @property
     def speeds_mm_s(self) -> np.ndarray:
         """(n,) the commanded tool speed at each point (the profile, or speed_mm_s throughout)."""
-        if self.profile_mm_s is not None:
-            return self.profile_mm_s
-        return np.full(len(self.positions_mm), float(self.speed_mm_s))
+        return commanded_speeds_mm_s(self.speed_mm_s, self.profile_mm_s, len(self.positions_mm))
 
     @property
     def length_mm(self) -> float:

@@ -36,8 +36,17 @@ def _check_transfer_efficiency(value: float) -> None:
         raise ConfigError(f"gun parameter transfer_efficiency = {value!r} must be a number in (0, 1]")
 
 
+class _Sprayed:
+    """What every gun model shares: the paint leaving the gun from its flux (the deposition law's
+    integral) and its transfer efficiency."""
+
+    def sprayed_mm3_s(self) -> float:
+        """Paint leaving the gun (mm^3/s): the flux over the transfer efficiency."""
+        return self.flux_mm3_s() / self.transfer_efficiency
+
+
 @dataclass(frozen=True)
-class EllipticalBetaGun:
+class EllipticalBetaGun(_Sprayed):
     """Elliptical double-beta footprint (Gasparetto et al. 2010):
 
     q(x, y) = qu (1 - x^2/a^2)^(b1-1) (1 - y^2 / (b^2 (1 - x^2/a^2)))^(b2-1) inside the ellipse, else 0.
@@ -63,10 +72,6 @@ class EllipticalBetaGun:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 1):
                 raise ConfigError(f"gun parameter {key} = {value!r} must be a finite number >= 1")
         _check_transfer_efficiency(self.transfer_efficiency)
-
-    def sprayed_mm3_s(self) -> float:
-        """Paint leaving the gun (mm^3/s): the flux over the transfer efficiency."""
-        return self.flux_mm3_s() / self.transfer_efficiency
 
     @property
     def half_width_mm(self) -> float:
@@ -116,7 +121,7 @@ class EllipticalBetaGun:
 
 
 @dataclass(frozen=True)
-class ParabolicGun:
+class ParabolicGun(_Sprayed):
     """Circular parabolic footprint (the paper's corner model): q(r) = A (R^2 - r^2) for r <= R.
 
     A_mm_s_per_mm2: A in mm/s per mm^2; standoff_mm: H; cone_angle_rad: the full opening angle phi, so that
@@ -135,10 +140,6 @@ class ParabolicGun:
         if self.cone_angle_rad >= math.pi:
             raise ConfigError(f"gun parameter cone_angle_rad = {self.cone_angle_rad!r} must be < pi")
         _check_transfer_efficiency(self.transfer_efficiency)
-
-    def sprayed_mm3_s(self) -> float:
-        """Paint leaving the gun (mm^3/s): the flux over the transfer efficiency."""
-        return self.flux_mm3_s() / self.transfer_efficiency
 
     @property
     def radius_mm(self) -> float:
@@ -171,7 +172,7 @@ class ParabolicGun:
 
 
 @dataclass(frozen=True)
-class BetaGun:
+class BetaGun(_Sprayed):
     """Circular beta footprint, the one-exponent beta-distribution model of the spray literature:
 
     q(r) = qu (1 - r^2 / R^2)^(beta - 1) for r < R, else 0.
@@ -219,9 +220,6 @@ class BetaGun:
         """qu R^2 B(1/2, beta) B(1/2, beta + 1/2) = pi qu R^2 / beta."""
         return self.as_elliptical().flux_mm3_s()
 
-    def sprayed_mm3_s(self) -> float:
-        return self.flux_mm3_s() / self.transfer_efficiency
-
     def stroke_profile(self, x: np.ndarray, v_mm_s: float) -> np.ndarray:
         """(qu R B(1/2, beta) / v) (1 - x^2/R^2)^(beta - 1/2)."""
         return self.as_elliptical().stroke_profile(x, v_mm_s)
@@ -232,7 +230,7 @@ GAUSSIAN_CUTOFF_SIGMA = 3.0
 
 
 @dataclass(frozen=True)
-class GaussianGun:
+class GaussianGun(_Sprayed):
     """Elliptical Gaussian footprint, cut at the ellipse r = k (k = GAUSSIAN_CUTOFF_SIGMA) and lowered by
     its value there so that it meets zero continuously:
 
@@ -280,9 +278,6 @@ class GaussianGun:
         """qu sx sy (2 pi (1 - c) - pi k^2 c) / (1 - c): the Gaussian's mass inside r = k less the lowering."""
         c, k = self._rim, GAUSSIAN_CUTOFF_SIGMA
         return self.qu_mm_s * self.sigma_x_mm * self.sigma_y_mm * (2 * math.pi * (1 - c) - math.pi * k * k * c) / (1 - c)
-
-    def sprayed_mm3_s(self) -> float:
-        return self.flux_mm3_s() / self.transfer_efficiency
 
     def stroke_profile(self, x: np.ndarray, v_mm_s: float) -> np.ndarray:
         """(qu / ((1 - c) v)) (exp(-u^2/2) sy sqrt(2 pi) erf(Y / (sy sqrt 2)) - 2 c Y), u = x / sx,

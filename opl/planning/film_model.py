@@ -58,6 +58,26 @@ def _resample(stroke: Stroke, step_mm: float) -> tuple[np.ndarray, np.ndarray, f
     return pos, rot, ds
 
 
+def _rates(gun: GunModel, stroke: Stroke, pts: np.ndarray, nrm: np.ndarray, mesh, step_mm: float,
+           occlusion_step_mm: float):
+    """A stroke resampled every step_mm and the deposition rate of its poses at the points that may get
+    paint: (near, ds, cells, chunks), near the indices of those points, ds the cell length, chunks yielding
+    (first cell, rate (c, len(near)) mm/s) in runs of up to 64 cells (occluded rates zeroed when mesh is
+    given, tested every occlusion_step_mm), and the number of cells."""
+    pos, rot, ds = _resample(stroke, step_mm)
+    near = _in_cone(gun, pos, rot, pts, step_mm)
+    every = max(1, int(round(occlusion_step_mm / step_mm)))
+
+    def chunks():
+        for a in range(0, len(pos), 64):
+            rate = deposition_rate(gun, pos[a:a + 64], rot[a:a + 64], pts[near], nrm[near])  # (c, n)
+            if mesh is not None:
+                rate *= _visible(mesh, pos[a:a + 64], pts[near], nrm[near], rate > 0, every)
+            yield a, rate
+
+    return near, ds, len(pos), chunks
+
+
 def stroke_influence(gun: GunModel, strokes: list[Stroke], points_mm: np.ndarray, normals: np.ndarray,
                      mesh=None, step_mm: float = 4.0, occlusion_step_mm: float = 24.0) -> np.ndarray:
     """(m, k) film (mm) that each of k strokes lays at m surface points when flown at 1 mm/s, by the 3D
@@ -67,16 +87,11 @@ def stroke_influence(gun: GunModel, strokes: list[Stroke], points_mm: np.ndarray
     nrm = np.asarray(normals, dtype=float)
     out = np.zeros((len(pts), len(strokes)))
     for j, s in enumerate(strokes):
-        pos, rot, ds = _resample(s, step_mm)
-        near = _in_cone(gun, pos, rot, pts, step_mm)
+        near, ds, _, chunks = _rates(gun, s, pts, nrm, mesh, step_mm, occlusion_step_mm)
         if len(near) == 0:
             continue
-        every = max(1, int(round(occlusion_step_mm / step_mm)))
         film = np.zeros(len(near))
-        for a in range(0, len(pos), 64):
-            rate = deposition_rate(gun, pos[a:a + 64], rot[a:a + 64], pts[near], nrm[near])  # (c, n)
-            if mesh is not None:
-                rate *= _visible(mesh, pos[a:a + 64], pts[near], nrm[near], rate > 0, every)
+        for _, rate in chunks():
             film += rate.sum(axis=0) * ds
         out[near, j] = film
     return out
@@ -105,17 +120,12 @@ def profile_influence(gun: GunModel, stroke: Stroke, nodes_mm: np.ndarray, point
     nrm = np.asarray(normals, dtype=float)
     nodes = np.asarray(nodes_mm, dtype=float)
     out = np.zeros((len(pts), len(nodes)))
-    pos, rot, ds = _resample(stroke, step_mm)
-    near = _in_cone(gun, pos, rot, pts, step_mm)
+    near, ds, cells, chunks = _rates(gun, stroke, pts, nrm, mesh, step_mm, occlusion_step_mm)
     if len(near) == 0:
         return out
-    w = hat_weights((np.arange(len(pos)) + 0.5) * ds, nodes)
-    every = max(1, int(round(occlusion_step_mm / step_mm)))
+    w = hat_weights((np.arange(cells) + 0.5) * ds, nodes)
     film = np.zeros((len(near), len(nodes)))
-    for a in range(0, len(pos), 64):
-        rate = deposition_rate(gun, pos[a:a + 64], rot[a:a + 64], pts[near], nrm[near])  # (c, n)
-        if mesh is not None:
-            rate *= _visible(mesh, pos[a:a + 64], pts[near], nrm[near], rate > 0, every)
+    for a, rate in chunks():
         film += rate.T @ w[a:a + 64] * ds
     out[near] = film
     return out

@@ -15,6 +15,7 @@ import numpy as np
 
 from opl.planning.score import GScores, PlanFigures
 from opl.planning.segmentation import Patch
+from opl.toolpath import arc_length_mm, commanded_speeds_mm_s, commanded_time_s
 
 
 @dataclass(frozen=True)
@@ -117,20 +118,17 @@ class Stroke:
     @property
     def arc_mm(self) -> np.ndarray:
         """(n,) arc length at each sample from the first (mm)."""
-        return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.positions_mm, axis=0), axis=1))])
+        return arc_length_mm(self.positions_mm)
 
     @property
     def speeds_mm_s(self) -> np.ndarray:
         """(n,) the commanded tool speed at each sample (the profile, or speed_mm_s throughout)."""
-        if self.profile_mm_s is not None:
-            return self.profile_mm_s
-        return np.full(len(self.positions_mm), float(self.speed_mm_s))
+        return commanded_speeds_mm_s(self.speed_mm_s, self.profile_mm_s, len(self.positions_mm))
 
     @property
     def duration_s(self) -> float:
         """The time the stroke takes at its commanded speeds (1 / speed linear between samples)."""
-        u = 1.0 / self.speeds_mm_s
-        return float((0.5 * (u[1:] + u[:-1]) * np.diff(self.arc_mm)).sum())
+        return float(commanded_time_s(self.arc_mm, self.speed_mm_s, self.profile_mm_s)[-1])
 
     def with_speed(self, speed_mm_s: float) -> "Stroke":
         """The stroke at one speed all along (any profile dropped)."""

@@ -38,7 +38,7 @@ from opl.robot.kinematics import (
     poses_from,
 )
 from opl.robot.model import COMFORT_MARGIN_RAD, MAX_JOINT_STEP_RAD, RobotModel
-from opl.toolpath import Segment, ToolPath
+from opl.toolpath import Segment, ToolPath, arc_length_mm, commanded_speeds_mm_s
 
 # Densification of tool-path segments before IK (the timing spline needs a dense joint path).
 DEFAULT_MAX_STEP_MM = 10.0
@@ -83,15 +83,12 @@ class SegmentJoints:
     @property
     def speeds_mm_s(self) -> np.ndarray:
         """(m,) the commanded tool speed at each sample (the stroke's profile, or speed_mm_s throughout)."""
-        if self.profile_mm_s is not None:
-            return self.profile_mm_s
-        return np.full(len(self.positions_mm), float(self.speed_mm_s))
+        return commanded_speeds_mm_s(self.speed_mm_s, self.profile_mm_s, len(self.positions_mm))
 
     @property
     def arc_mm(self) -> np.ndarray:
         """(m,) cumulative tcp path length from the first sample (mm)."""
-        step = np.linalg.norm(np.diff(self.positions_mm, axis=0), axis=1)
-        return np.concatenate([[0.0], np.cumsum(step)])
+        return arc_length_mm(self.positions_mm)
 
 
 @dataclass(frozen=True)

@@ -60,6 +60,7 @@ from opl.errors import TimingError
 from opl.robot.joint_path import SegmentJoints
 from opl.robot.model import TIMING_LIMIT_FRACTION, RobotModel
 from opl.robot.trajectory import SpeedShortfall
+from opl.toolpath import commanded_time_s
 
 # A stroke slower than this fraction of its commanded speed is reported as a shortfall.
 SPEED_TOLERANCE = 0.01
@@ -116,11 +117,7 @@ class _StrokeTiming:
 def nominal_time_s(seg: SegmentJoints) -> np.ndarray:
     """(m,) the time at each sample of a stroke flown at its commanded speeds (s): arc length / speed, or
     with a speed profile the integral of 1 / speed (linear between samples) along the arc."""
-    arc = seg.arc_mm
-    if seg.profile_mm_s is None:
-        return arc / seg.speed_mm_s
-    u = 1.0 / seg.profile_mm_s
-    return np.concatenate([[0.0], np.cumsum(0.5 * (u[1:] + u[:-1]) * np.diff(arc))])
+    return commanded_time_s(seg.arc_mm, seg.speed_mm_s, seg.profile_mm_s)
 
 
 def _stroke_path(seg: SegmentJoints) -> toppra.SplineInterpolator:
