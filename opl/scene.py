@@ -655,15 +655,21 @@ def load_scene(path: str | Path) -> Scene:
     if path.suffix.lower() in MESH_SUFFIXES + CAD_SUFFIXES:
         raise ConfigError(f"{path}: a mesh, not a scene file: `opl scene new {path}` writes a scene for it "
                           f"({path.with_suffix('.toml').name}), which `opl run` takes")
+    data = read_toml_file(path, "scene")
+    return parse_scene(data, source=path.name, base_dir=path.resolve().parent)
+
+
+def read_toml_file(path: Path, what: str) -> dict:
+    """The TOML table of a `what` file ("scene", "sweep"), or a one-line ConfigError naming the file (not
+    found, a folder, binary, not valid TOML)."""
     try:
         with open(path, "rb") as fh:
-            data = tomllib.load(fh)
+            return tomllib.load(fh)
     except FileNotFoundError:
-        raise ConfigError(f"{path}: scene file not found") from None
+        raise ConfigError(f"{path}: {what} file not found") from None
     except IsADirectoryError:
-        raise ConfigError(f"{path}: a folder, not a scene file") from None
+        raise ConfigError(f"{path}: a folder, not a {what} file") from None
     except UnicodeDecodeError:
-        raise ConfigError(f"{path.name}: not a scene file (binary, not TOML text)") from None
+        raise ConfigError(f"{path.name}: not a {what} file (binary, not TOML text)") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path.name}: not valid TOML ({exc})") from None
-    return parse_scene(data, source=path.name, base_dir=path.resolve().parent)

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from opl.errors import ConfigError, OplError
+from opl.scene import read_toml_file
 from opl.sweep.grid import Sweep, apply_params, case_id, expand, parse_sweep, unknown_key_prefixes
 
 #: Written into a case's folder after all its outputs: the case is finished.
@@ -59,17 +60,7 @@ class CaseOutcome:
 def load_sweep(path: str | Path) -> Sweep:
     """Read and check a sweep file (its scenes must exist)."""
     path = Path(path)
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: sweep file not found") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{path}: a folder, not a sweep file") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"{path.name}: not a sweep file (binary, not TOML text)") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path.name}: not valid TOML ({exc})") from None
+    data = read_toml_file(path, "sweep")
     sweep = parse_sweep(data, source=path.name, base_dir=path.resolve().parent)
     for scene in sweep.scenes:
         if not sweep.scene_path(scene).is_file():
