@@ -1,13 +1,13 @@
 """`opl calibrate` end to end: the JSON, the gun file, the plot, one-line errors, and `opl run` with the
 calibrated gun."""
 
+import importlib.util
 import json
 import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
-import trimesh
 
 from opl.cli import main
 from opl.io.stripes_csv import write_stripes_csv
@@ -106,31 +106,13 @@ def test_bad_csv_is_one_line_exit_2_naming_file_column_stripe_value(tmp_path, ca
     assert code == 2 and err == "opl: s.csv line 4 (stripe a): thickness_mm = NaN must be finite\n"
 
 
-SCENE = """name = "calibrated"
-
-[part]
-mesh = "panel.obj"
-units = "mm"
-position_mm = [1150.0, 0.0, 1150.0]
-rotation_deg = [0.0, -90.0, 0.0]
-
-[gun]
-file = "guns/GUN.toml"
-standoff_mm = 220.0
-
-[coating]
-target_mm = 0.9
-tolerance = 0.1
-
-[planning]
-segmentation = "planar"
-patches = 1
-seed = 3
-home_mm = [750.0, 0.0, 1150.0]
-
-[robot]
-urdf = "{urdf}"
-"""
+def write_small_scene(folder: Path, **replace) -> Path:
+    """tests/pipeline's 300 x 400 mm panel and its scene (loaded by path: the test folders are not one package)."""
+    spec = importlib.util.spec_from_file_location(
+        "pipeline_conftest", Path(__file__).resolve().parents[1] / "pipeline" / "conftest.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.write_small_scene(folder, **replace)
 
 
 @pytest.mark.slow
@@ -141,16 +123,10 @@ def test_opl_run_with_a_calibrated_gun_file(stripes_csv, tmp_path, capsys):
     gun_file = tmp_path / "guns" / "GUN.toml"
     code, _, err = run_cli(capsys, "calibrate", stripes_csv, "--model", "elliptical_beta", "--out", gun_file)
     assert code == 0, err
-    u, v = np.meshgrid(np.linspace(-150, 150, 31), np.linspace(-200, 200, 41), indexing="ij")
-    verts = np.column_stack([u.ravel(), v.ravel(), np.zeros(u.size)])
-    i, j = np.meshgrid(np.arange(30), np.arange(40), indexing="ij")
-    a = (i * 41 + j).ravel()
-    faces = np.concatenate([np.column_stack([a, a + 41, a + 42]), np.column_stack([a, a + 42, a + 1])])
-    trimesh.Trimesh(verts, faces, process=False).export(tmp_path / "panel.obj")
-    urdf = Path(__file__).resolve().parents[2] / "robots" / "irb52" / "irb52.urdf"
-    (tmp_path / "scene.toml").write_text(SCENE.format(urdf=urdf))
+    scene = write_small_scene(tmp_path, **{'preset = "gasparetto2010"': 'file = "guns/GUN.toml"',
+                                           "standoff_mm = 200.0": "standoff_mm = 220.0"})
     out = tmp_path / "out"
-    code, stdout, err = run_cli(capsys, "run", tmp_path / "scene.toml", "--out", out, "--no-progress",
+    code, stdout, err = run_cli(capsys, "run", scene, "--out", out, "--no-progress",
                                 "--no-recording")
     assert code == 0, err
     report = json.loads((out / "report.json").read_text())
